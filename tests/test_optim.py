@@ -111,12 +111,15 @@ def test_same_seed_same_result(model, frames):
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
 
 
-def test_compiled_matches_eager(model, frames):
-    """torch.compile changes float rounding only: same seed, same pose to within a fraction of a mm."""
+@pytest.mark.parametrize("method", ["icp-pso", "icp", "pso"])
+def test_compiled_matches_eager(model, frames, method):
+    """torch.compile changes float rounding only: same seed, same pose to within a fraction of a mm.
+    Every method: each compiles to its own graph (ICP once failed to compile: a scan body returned
+    its velocity input unchanged)."""
     theta, obs = frames[2]
     start = perturb_to_level(model, theta, 15, 25, 1, torch.Generator().manual_seed(3))[0]
     init = init_particles(model, start, 8, torch.Generator().manual_seed(0))
-    cfg = dict(generations=2, particles=8, icp_steps=3)
+    cfg = dict(method=method, generations=2, particles=8, icp_steps=3)
     eager = Optimizer(model, OptimConfig(**cfg))(obs, init, torch.Generator().manual_seed(1))
     comp = Optimizer(model, OptimConfig(compile=True, **cfg))(obs, init, torch.Generator().manual_seed(1))
     d = joint_error(model.joints(eager.best[None]), model.joints(comp.best[None]))

@@ -85,7 +85,9 @@ def cmd_eval_single(a) -> int:
 
     _threads(a.threads)
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
-    r = run_single_frame(a.data_dir, a.subject, a.frames, methods, a.generations, a.inits, a.seed, compile=a.compile)
+    cut = None if a.wrist_cut_mm < 0 else a.wrist_cut_mm
+    r = run_single_frame(a.data_dir, a.subject, a.frames, methods, a.generations, a.inits, a.seed, compile=a.compile,
+                         wrist_cut_mm=cut, subset_size=a.subset_size)
     table = markdown_table(r)
     print(table)
     if a.plots:
@@ -247,6 +249,9 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--plots", default=None, help="directory for fig5/fig6 PNGs and table1.md")
     sf.add_argument("--sweep", action="store_true", help="also run the particle-count sweep (Fig. 6)")
     _add_bool(sf, "compile", False, "torch.compile the optimizers")
+    sf.add_argument("--wrist-cut-mm", type=float, default=15.0,
+                    help="drop depth this far past the ground-truth wrist (the forearm side); negative keeps it")
+    sf.add_argument("--subset-size", type=int, default=1, help="parameters per ICP step (1 = the paper's)")
     sf.add_argument("--threads", type=int, default=None)
     sf.set_defaults(func=cmd_eval_single)
     tr = es.add_parser("msra14", help="Table 2 / Fig. 7 tracking on an MSRA-format subject")

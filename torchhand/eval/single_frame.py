@@ -18,6 +18,7 @@ from ..optim.particles import init_particles
 from ..sensing.camera import Camera
 from ..sensing.observation import observe
 from ..synth.dataset import parse_frames
+from ..tracker import wrist_cut_plane
 from .metrics import joint_error, summarize
 from .perturb import LEVELS, perturb_to_level
 from .tracking import pose_from_joints
@@ -38,9 +39,15 @@ PAPER_SYN = {
 def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | None = None,
                      methods=METHODS, generations: int = 20, inits_per_level: int = 10, seed: int = 0,
                      particles: dict | None = None, compile: bool = False, progress: bool = True,
-                     cost_config: CostConfig | None = None) -> dict:
+                     cost_config: CostConfig | None = None, wrist_cut_mm: float | None = 15.0,
+                     subset_size: int = 1) -> dict:
     """Run Table 1 on an MSRA-format subject. Returns {"results": {method: {level: summary}},
-    "traces": {method: {"cost": (G,), "error_mm": (G,)}} (mean over level-1 runs, for Fig. 5), ...}."""
+    "traces": {method: {"cost": (G,), "error_mm": (G,)}} (mean over level-1 runs, for Fig. 5), ...}.
+
+    wrist_cut_mm: drop depth beyond a plane this far past the ground-truth wrist (what the tracker does
+    from its last pose, ``Tracker._wrist_cut``).  The paper's synthetic frames hold the hand alone; ours
+    also render a forearm behind a wristband, and depth bridging the band pulls the palm spheres toward
+    the arm.  None keeps the forearm side in.  subset_size: parameters per ICP step (OptimConfig)."""
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; choose from {', '.join(METHODS)}")
@@ -49,7 +56,7 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
     model = HandModel(scale=scale)
     cam = Camera(**sub.camera_params)
     sel = parse_frames(frames, len(sub))
-    opts = {m: Optimizer(model, OptimConfig.named(m, generations=generations, compile=compile,
+    opts = {m: Optimizer(model, OptimConfig.named(m, generations=generations, compile=compile, subset_size=subset_size,
                                                   particles=(particles or {}).get(m)), cost_config) for m in methods}
     errors = {m: {lv: [] for lv in LEVEL_NAMES} for m in methods}
     traces = {m: {"cost": [], "error_mm": []} for m in methods}
@@ -63,8 +70,9 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
         truth = torch.tensor(sub.joints[i], dtype=torch.float32)[None]
         gt_pose = pose_from_joints(model, sub.joints[i], prev)
         prev = gt_pose.double()
+        cut = None if wrist_cut_mm is None else wrist_cut_plane(model, gt_pose, wrist_cut_mm)
         obs = ObservationTensors.from_observation(
-            observe(sub.depth(i), cam, generator=torch.Generator().manual_seed(seed * 100003 + i)))
+            observe(sub.depth(i), cam, generator=torch.Generator().manual_seed(seed * 100003 + i), cut=cut))
         g = torch.Generator().manual_seed(seed * 7919 + i)
         for lv, (lo, hi) in zip(LEVEL_NAMES, LEVELS):
             inits = perturb_to_level(model, gt_pose, lo, hi, inits_per_level, g)
@@ -81,7 +89,8 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
     results = {m: {lv: summarize(errors[m][lv]) for lv in LEVEL_NAMES} for m in methods}
     return {
         "subject": sub.name, "frames": [sel.start, sel.stop, sel.step], "generations": generations,
-        "inits_per_level": inits_per_level, "seed": seed, "results": results,
+        "inits_per_level": inits_per_level, "seed": seed, "wrist_cut_mm": wrist_cut_mm, "subset_size": subset_size,
+        "results": results,
         "particles": {m: opts[m].config.num_particles for m in methods},
         "traces": {m: {k: np.mean(v, 0).tolist() for k, v in t.items()} for m, t in traces.items()},
         "paper_syn": {m: PAPER_SYN[m] for m in methods},

@@ -110,7 +110,7 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     K = links.axis_K
     axes = torch.stack([K[..., 2, 1], K[..., 0, 2], K[..., 1, 0]], -1)  # (5, 4, 3) unit joint axes
     e = axes[:, 1]  # flexion axis per finger
-    if (axes[:, 2:] - e[:, None]).abs().max() > 1e-6:
+    if not torch.compiler.is_compiling() and (axes[:, 2:] - e[:, None]).abs().max() > 1e-6:
         raise ValueError("the fast FK path assumes the pip and dip axes equal the mcp flexion axis")
     # the 69 points: spheres on links (palm = link 0, finger f link l = 1 + 3f + l), then joints
     link = sphere_link.clone()
@@ -336,6 +336,8 @@ class HandModel(nn.Module):
     def fk_constants(self) -> FKConstants:
         """Constants of the fast FK path in the buffers' current dtype/device (cached; for pure compiled
         functions that must not close over the module)."""
+        if torch.compiler.is_compiling():  # traced into the graph (a few tiny ops); no cache lookups there
+            return fast_fk_constants(self.link_constants(), self.sphere_link, self.sphere_offset)
         bufs = (*self.link_constants(), self.sphere_link, self.sphere_offset)
         key = tuple((b.data_ptr(), b.dtype, b.device, b._version) for b in bufs)
         cache = self.__dict__.get("_fk_cache")

@@ -150,6 +150,8 @@ def _make_steps(scale: float, cfg: OptimConfig):
             labels = kmeans_particles(joints_t.permute(2, 1, 0), e, k, kmeans_iters)
             g = pbest_x.index_select(1, cluster_best(labels, pbest_e, k))
             x, v = pso_move(x, v, pbest_x, g, r1, r2, const.lower, const.upper, c1, c2)
+        else:  # ICP has no velocity; a scan body must not return its input unchanged (aliasing)
+            v = v.clone()
         best_e, best = pbest_e.min(0, keepdim=True)
         return x, v, pbest_x, pbest_e, best_e[0], pbest_x.index_select(1, best)[:, 0]
 
