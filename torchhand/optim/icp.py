@@ -57,8 +57,8 @@ def gauss_newton_step(residual_fn: Callable[[torch.Tensor], torch.Tensor], theta
 
 
 def gauss_newton_subset_step(residual_fn: Callable[[torch.Tensor], torch.Tensor], theta: torch.Tensor,
-                             params: torch.Tensor, max_step: torch.Tensor, lower: torch.Tensor,
-                             upper: torch.Tensor, damping: float = 1e-3):
+                             params: torch.Tensor, max_step: torch.Tensor, lower: torch.Tensor | None,
+                             upper: torch.Tensor | None, damping: float = 1e-3):
     """Gauss-Newton on a random subset of s parameters per particle. params (N, s) distinct indices.
 
     The s directional derivatives come from one jvp on the particles repeated s times; the s x s
@@ -78,5 +78,6 @@ def gauss_newton_subset_step(residual_fn: Callable[[torch.Tensor], torch.Tensor]
     cap = max_step[params]
     delta = torch.clamp(delta, -cap, cap)
     theta_new = theta + (delta[:, :, None] * tangents).sum(1)
-    theta_new = torch.maximum(torch.minimum(theta_new, upper), lower)
+    if lower is not None:  # None: the caller clamps
+        theta_new = torch.maximum(torch.minimum(theta_new, upper), lower)
     return theta_new, (r * r).sum(-1)

@@ -135,8 +135,9 @@ def _make_steps(scale: float, cfg: OptimConfig):
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
         else:  # the (N, D) subset solver: residuals concatenated, particles first
             fn_nd = lambda t: torch.cat(fn(t.T), dim=0).T
-            x_new, e_in = gauss_newton_subset_step(fn_nd, x.T, param, const.max_step, const.lower.T, const.upper.T)
-            x_new = x_new.T
+            # clamped here, particles last: views of the limits passed into a scan body alias its inputs
+            x_new, e_in = gauss_newton_subset_step(fn_nd, x.T, param, const.max_step, None, None)
+            x_new = torch.maximum(torch.minimum(x_new.T, const.upper), const.lower)
         better = e_in < pbest_e
         return x_new, torch.where(better, x, pbest_x), torch.where(better, e_in, pbest_e)
 
@@ -226,6 +227,13 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     """Module-level cache of the frame function, compiled or not, keyed by everything baked into it:
     the scale, the settings, and (compiled) the shapes, so that every particle/point count gets its own
     static graph instead of recompiling one (and hitting torch.compile's recompile limit)."""
+    if cfg.compile and cfg.subset_size > 1:
+        # inductor (torch 2.13) fails on the batched linalg.solve inside the scan ("Expected positional
+        # argument ... not passed in"); the subset variant is an experiment, so it runs eagerly
+        import warnings
+
+        warnings.warn("subset_size > 1 does not compile (inductor error on linalg.solve in a scan); running eagerly")
+        cfg = replace(cfg, compile=False)
     key = (scale, repr(replace(cfg, particles=None, generations=0)), shape if cfg.compile else None)
     fn = _COMPILED.get(key)
     if fn is None:
