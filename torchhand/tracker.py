@@ -55,6 +55,9 @@ class TrackerConfig:
     scale: global hand scale (MSRA subject 1: 1.1).  camera: "msra", "sr305" or "fx,fy,cx,cy".
     baseline: None for the paper's optimizer (``optim``), "forth" for the FORTH render-and-compare PSO
         (``forth``: Oikonomidis et al. 2011, as the paper's Table 2 compares).
+    motion_prediction: 0 (the paper) centres the particles on the last pose; a > 0 centres them on
+        ``last + a * (last - previous)`` (constant-velocity extrapolation, not in the paper), keeping the
+        last pose itself as one unperturbed particle.  Measured in the README (Table 2).
     seed: the tracker's random generator seed (same seed, same input -> same poses).
     """
 
@@ -74,6 +77,7 @@ class TrackerConfig:
     max_init_hypotheses: int = 4
     lost_point_rms_mm: float = 9.0
     wrist_cut_mm: float | None = 15.0
+    motion_prediction: float = 0.0
     seed: int = 0
 
     @classmethod
@@ -117,6 +121,7 @@ class Tracker:
             else Optimizer(self.model, self.config.optim, self.config.cost)
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.pose: torch.Tensor | None = None
+        self.previous: torch.Tensor | None = None  # the pose before ``pose`` (motion prediction)
         self.lost = True
 
     def reset(self, pose: torch.Tensor | None = None) -> None:
@@ -127,6 +132,7 @@ class Tracker:
                 raise ValueError("reset pose must be 26 finite numbers")
             pose = self.model.clamp(pose)
         self.pose = pose
+        self.previous = None
         self.lost = pose is None
         self.generator = torch.Generator().manual_seed(self.config.seed)
 
@@ -155,6 +161,7 @@ class Tracker:
         timings["preprocess"] = (t1 - t0) * 1e3
         if obs.empty:
             self.lost = True
+            self.previous = None
             return self._keep("empty", timings, obs)
 
         fingers, seeds = [], None
@@ -182,7 +189,12 @@ class Tracker:
         fraction = cfg.init_fraction if not self.lost else max(cfg.init_fraction, 0.5)
         use_seeds = seeds if (cfg.finger_init or self.pose is None) else None
         n = self.optimizer.config.num_particles
-        particles = init_particles(self.model, start, n, self.generator, seeds=use_seeds, seed_fraction=fraction)
+        centre = start
+        if cfg.motion_prediction > 0 and self.previous is not None and self.pose is not None and not self.lost:
+            centre = self.model.clamp(start + cfg.motion_prediction * (start - self.previous))
+        particles = init_particles(self.model, centre, n, self.generator, seeds=use_seeds, seed_fraction=fraction)
+        if centre is not start and n > 1:
+            particles[1] = start  # the last pose stays a candidate: prediction can only add
         ot = ObservationTensors.from_observation(obs)
         res = self.optimizer(ot, particles, self.generator)
         t4 = time.perf_counter()
@@ -198,7 +210,10 @@ class Tracker:
         elif self.lost or self.pose is None:
             status = "reinitialized"
         self.lost = status == "lost"
+        if self.lost:
+            self.previous = None
         if not self.lost or self.pose is None:
+            self.previous = self.pose
             self.pose = pose
         joints = self.model.joints(pose[None])[0]
         timings["rest"] = (time.perf_counter() - t4) * 1e3
