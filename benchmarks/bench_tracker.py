@@ -67,18 +67,21 @@ def _stage_medians(stages, skip: int = 1):
     return {k: float(np.median([x.get(k, 0.0) for x in s])) for k in keys}
 
 
-def _opt_ms(model, optim_cfg, obs, theta, repeats: int) -> float:
+def _opt_ms(model, optim_cfg, obs, theta, repeats: int) -> tuple[float, float]:
+    """(median ms of one optimizer call after a first call, that first call's seconds: the compile)."""
     from torchhand import Optimizer, init_particles
 
     opt = Optimizer(model, optim_cfg)
     init = init_particles(model, theta, optim_cfg.num_particles, torch.Generator().manual_seed(0))
+    t0 = time.perf_counter()
     opt(obs, init, torch.Generator().manual_seed(1))
+    first = time.perf_counter() - t0
     ts = []
     for _ in range(repeats):
         t0 = time.perf_counter()
         opt(obs, init, torch.Generator().manual_seed(1))
         ts.append(time.perf_counter() - t0)
-    return float(np.median(ts) * 1e3)
+    return float(np.median(ts) * 1e3), first
 
 
 def main(argv=None) -> int:
@@ -90,17 +93,22 @@ def main(argv=None) -> int:
     p.add_argument("--no-compile", action="store_true")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None)
+    p.add_argument("--no-progress", dest="progress", action="store_false")
     a = p.parse_args(argv)
     frames = a.frames or (6 if a.quick else 30)
     long_frames = a.long or (24 if a.quick else 1000)
     torch.set_num_threads(a.threads)
+    from tqdm import tqdm
+
     from torchhand import Camera, HandModel, OptimConfig, TrackerConfig, observe
     from torchhand.cost import ObservationTensors
+    from torchhand.tracker import wrist_cut_plane
 
     depths, joints, poses = _clip(frames)
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
     out = {"cores": os.cpu_count(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
-           "config": "paper (ICP-PSO, 32 particles, 20 generations, m=10, k=4, 256 points, finger init)"}
+           "config": "paper (ICP-PSO, 32 particles, 20 generations, m=10, k=4, 256 points, finger init)",
+           "loadavg_start": os.getloadavg()}
 
     st_e, err_e, _, _ = _track(base, depths, joints, poses)
     out["stages_ms_eager"] = _stage_medians(st_e)
@@ -128,28 +136,43 @@ def main(argv=None) -> int:
         out["fps_by_threads"][n] = 1e3 / _stage_medians(st)["total"]
     torch.set_num_threads(a.threads)
 
-    # optimizer-only costs: scaling and the paper's equal-time baselines (eager, 2 generations x 10 for
-    # the scaling probes in quick mode: time per frame = time per generation x 20)
+    # optimizer-only costs on one observation: the scaling grid and the paper's equal-time baselines.
+    # Full mode: compiled (the product's path; one static graph per shape, compile time excluded) at the
+    # full 20 generations.  Quick mode: eager, 2 generations scaled to 20 (a smoke run of the table).
     model = HandModel(scale=1.1)
-    ot = ObservationTensors.from_observation(observe(depths[0], Camera.msra()))
+    cut = wrist_cut_plane(model, poses[0], base.wrist_cut_mm)
     gens = 2 if a.quick else 20
-    scaling = {}
-    for n in (8, 16, 32, 64, 128):
-        for s in (128, 256, 512, 1024):
-            obs_s = ObservationTensors.from_observation(
-                observe(depths[0], Camera.msra(), replace(base.observation, num_samples=s)))
-            ms = _opt_ms(model, OptimConfig(particles=n, generations=gens), obs_s, poses[0], 1)
-            scaling[f"{n}x{s}"] = ms * 20 / gens
+    compiled = not (a.quick or a.no_compile)
+    out["scaling_mode"] = "compiled" if compiled else "eager"
+    scaling, compile_s = {}, {}
+    grid = [(n, s) for n in (8, 16, 32, 64, 128) for s in (128, 256, 512, 1024)]
+    for n, s in tqdm(grid, desc="scaling grid", disable=not a.progress):
+        obs_s = ObservationTensors.from_observation(
+            observe(depths[0], Camera.msra(), replace(base.observation, num_samples=s), torch.Generator().manual_seed(0), cut))
+        ms, cs = _opt_ms(model, OptimConfig(particles=n, generations=gens, compile=compiled), obs_s, poses[0],
+                         1 if a.quick else 3)
+        scaling[f"{n}x{s}"] = ms * 20 / gens
+        compile_s[f"{n}x{s}"] = cs
     out["scaling_ms_per_frame"] = scaling
+    out["scaling_first_call_s"] = compile_s
 
     def exponent(xs, ys):
         return float(np.polyfit(np.log(xs), np.log(ys), 1)[0])
 
     out["growth_exponent_particles_32_128"] = exponent([32, 64, 128], [scaling[f"{n}x256"] for n in (32, 64, 128)])
     out["growth_exponent_points_256_1024"] = exponent([256, 512, 1024], [scaling[f"32x{s}"] for s in (256, 512, 1024)])
-    out["baselines_ms_per_frame"] = {
-        m: _opt_ms(model, OptimConfig(method=m, generations=gens, compile=False), ot, poses[0], 1) * 20 / gens
-        for m in ("icp-pso", "icp", "pso")}
+    ot = ObservationTensors.from_observation(observe(depths[0], Camera.msra(), base.observation,
+                                                     torch.Generator().manual_seed(0), cut))
+    out["baselines_ms_per_frame"] = {}
+    for m in ("icp-pso", "icp", "pso"):
+        row = {"particles": OptimConfig(method=m).num_particles}
+        for form in ("eager", "compiled"):
+            if form == "compiled" and a.no_compile:
+                continue
+            ms, _ = _opt_ms(model, OptimConfig(method=m, generations=gens, compile=form == "compiled"), ot, poses[0],
+                            1 if a.quick else 3)
+            row[form] = ms * 20 / gens
+        out["baselines_ms_per_frame"][m] = row
 
     # memory over a long run
     cycles = max(1, long_frames // frames)
@@ -158,6 +181,7 @@ def main(argv=None) -> int:
     out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out["rss_frames"] = len(rss)
 
+    out["loadavg_end"] = os.getloadavg()
     md = _markdown(out)
     print(md)
     if a.json:
@@ -169,7 +193,8 @@ def main(argv=None) -> int:
 
 def _markdown(o: dict) -> str:
     L = [f"torchhand tracker benchmark: {o['cores']} cores, torch {o['torch']}, {o['threads']} threads, "
-         f"{o['frames']}-frame synthetic subject-1 clip, {o['config']}", ""]
+         f"{o['frames']}-frame synthetic subject-1 clip, {o['config']}; load average {o['loadavg_start'][0]:.1f} "
+         f"at start, {o['loadavg_end'][0]:.1f} at end (shared machine)", ""]
     L += ["| stage | ours eager (ms) | ours compiled (ms) | paper (ms, 4 threads) |", "|---|---|---|---|"]
     for k in ("preprocess", "detect", "init", "optimize", "rest", "total"):
         L.append(f"| {k} | {o['stages_ms_eager'][k]:.2f} | {o['stages_ms'][k]:.2f} | {PAPER_MS.get(k, 40.0 if k == 'total' else float('nan')):.0f} |")
@@ -178,12 +203,19 @@ def _markdown(o: dict) -> str:
           f"mean 6-joint error: eager {o['error_eager_mm']:.2f} mm, compiled {o.get('error_compiled_mm', float('nan')):.2f} mm "
           f"(|delta| {o.get('accuracy_delta_mm', 0):.2f} mm, limit 0.5)",
           "FPS by threads: " + ", ".join(f"{k}: {v:.2f}" for k, v in o["fps_by_threads"].items()), ""]
-    L += ["| particles \\ points | 128 | 256 | 512 | 1024 |", "|---|---|---|---|---|"]
+    L += [f"optimizer ms per frame ({o['scaling_mode']}, 20 generations, m = 10, k = 4), particles x sampled points:", "",
+          "| particles \\ points | 128 | 256 | 512 | 1024 |", "|---|---|---|---|---|"]
     for n in (8, 16, 32, 64, 128):
         L.append(f"| {n} | " + " | ".join(f"{o['scaling_ms_per_frame'][f'{n}x{s}']:.0f}" for s in (128, 256, 512, 1024)) + " |")
-    L += [f"growth exponent (ms per frame, optimizer only, eager): particles 32-128 {o['growth_exponent_particles_32_128']:.2f}, "
-          f"points 256-1024 {o['growth_exponent_points_256_1024']:.2f}",
-          "equal-time baselines (optimizer ms per frame, eager): " + ", ".join(f"{k} {v:.0f}" for k, v in o["baselines_ms_per_frame"].items()),
+    L += [f"growth exponent (optimizer ms per frame, {o['scaling_mode']}): particles 32-128 "
+          f"{o['growth_exponent_particles_32_128']:.2f}, points 256-1024 {o['growth_exponent_points_256_1024']:.2f} "
+          "(1 = linear)", "",
+          "| optimizer (20 generations) | particles | eager (ms/frame) | compiled (ms/frame) | compiled (ms/generation) |",
+          "|---|---|---|---|---|"]
+    for k, v in o["baselines_ms_per_frame"].items():
+        c = v.get("compiled")
+        L.append(f"| {k} | {v['particles']} | {v['eager']:.1f} | " + (f"{c:.1f} | {c / 20:.2f} |" if c else "- | - |"))
+    L += ["",
           f"memory: RSS {o['rss_mb_start']:.0f} MB after one clip, {o['rss_mb_end']:.0f} MB after {o['rss_frames']} frames, "
           f"peak {o['peak_rss_mb']:.0f} MB"]
     return "\n".join(L) + "\n"

@@ -6,7 +6,7 @@ finger_init: true
 init_fraction: 0.25
 observation:
   num_samples: 256
-  backend: opencv   # same operations as kornia, 2.5 vs 11.8 ms per 320x240 frame (benchmarks/bench_cost.py)
+  backend: opencv   # the default; same operations as kornia, 2.0 vs 11.1 ms per 320x240 frame
 optim:
   method: icp-pso
   particles: 24

@@ -38,8 +38,11 @@ class ObservationConfig:
     margin_px: crop margin around the hand's bounding box for the distance map; sphere centres projecting
         beyond it get the distance to the crop plus the crop edge's value.
     num_samples: points sampled per frame (paper: 256).
-    backend: "kornia" (the reference) or "opencv" (same operations, faster on small crops; see
-        benchmarks/bench_cost.py).
+    backend: "opencv" (default) or "kornia" (the reference: median filter, opening and distance transform
+        as torch ops; tests/test_sensing.py asserts both give the same observation).  OpenCV is the
+        default because the whole frame takes 2.0 vs 11.1 ms with kornia (benchmarks/bench_cost.py):
+        kornia's distance transform alone costs ~2.7 ms on a hand crop and its median filter ~1 ms,
+        against the paper's 2 ms for all preprocessing.
     """
 
     band_mm: float = 200.0
@@ -49,7 +52,7 @@ class ObservationConfig:
     open_kernel: int = 3
     margin_px: int = 24
     num_samples: int = 256
-    backend: str = "kornia"
+    backend: str = "opencv"
 
 
 @dataclass
