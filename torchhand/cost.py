@@ -77,9 +77,12 @@ def nearest_sphere(points: torch.Tensor, centers: torch.Tensor, radii: torch.Ten
     return nearest_sphere_t(points.T, centers.permute(2, 1, 0), radii).T
 
 
-def point_residuals_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
-    """``point_residuals`` particles last: points_t (3, S), centers_t (3, K, N) -> (S, N) mm."""
-    idx = nearest_sphere_t(points_t, centers_t, radii)
+def point_residuals_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor,
+                      idx: torch.Tensor | None = None) -> torch.Tensor:
+    """``point_residuals`` particles last: points_t (3, S), centers_t (3, K, N) -> (S, N) mm.
+    idx (S, N): given correspondences (default: the nearest spheres of these centres)."""
+    if idx is None:
+        idx = nearest_sphere_t(points_t, centers_t, radii)
     s, n = idx.shape
     sel = torch.gather(centers_t, 1, idx[None].expand(3, s, n))  # (3, S, N)
     d2 = ((points_t[:, :, None] - sel) ** 2).sum(0)
@@ -192,12 +195,14 @@ def residuals_from_centers(centers: torch.Tensor, radii: torch.Tensor, obs: Obse
 
 
 def residual_terms_t(centers_t: torch.Tensor, radii: torch.Tensor, points_t: torch.Tensor, depth: torch.Tensor,
-                     dist_mm: torch.Tensor, intrinsics: torch.Tensor, sqrt_w: torch.Tensor, pairs: torch.Tensor):
+                     dist_mm: torch.Tensor, intrinsics: torch.Tensor, sqrt_w: torch.Tensor, pairs: torch.Tensor,
+                     idx: torch.Tensor | None = None):
     """The hot path's form of the residuals, particles last: centers_t (3, 48, N), points_t (3, S)
     -> (point (S, N), silhouette (48, N), collision (P, N)), weighted.  Kept as three tensors (no
-    concatenation) so that a compiled caller reduces each where it is produced."""
+    concatenation) so that a compiled caller reduces each where it is produced.  idx (S, N): fixed
+    point-to-sphere correspondences (default: recomputed from ``centers_t``)."""
     return (
-        sqrt_w[0] * point_residuals_t(points_t, centers_t, radii),
+        sqrt_w[0] * point_residuals_t(points_t, centers_t, radii, idx),
         sqrt_w[1] * silhouette_residuals_t(centers_t, depth, dist_mm, intrinsics),
         sqrt_w[2] * collision_residuals_t(centers_t, radii, pairs),
     )

@@ -81,3 +81,57 @@ def gauss_newton_subset_step(residual_fn: Callable[[torch.Tensor], torch.Tensor]
     if lower is not None:  # None: the caller clamps
         theta_new = torch.maximum(torch.minimum(theta_new, upper), lower)
     return theta_new, (r * r).sum(-1)
+
+
+def _cholesky_solve_small(A: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Solve A x = b for many small SPD systems, unrolled. A (s, s, N), b (s, N) -> x (s, N).
+
+    Written out elementwise (s is 2-6) because inductor fails to compile ``torch.linalg.solve`` inside
+    the optimizer's scan (torch 2.13), and because N independent s x s solves are a few vector ops."""
+    s = A.shape[0]
+    L = [[None] * s for _ in range(s)]
+    for i in range(s):
+        for j in range(i + 1):
+            acc = A[i, j] - sum((L[i][k] * L[j][k] for k in range(j)), torch.zeros_like(A[i, j]))
+            L[i][j] = acc.clamp_min(1e-12).sqrt() if i == j else acc / L[j][j]
+    y = []
+    for i in range(s):
+        y.append((b[i] - sum((L[i][k] * y[k] for k in range(i)), torch.zeros_like(b[i]))) / L[i][i])
+    x = [None] * s
+    for i in reversed(range(s)):
+        x[i] = (y[i] - sum((L[k][i] * x[k] for k in range(i + 1, s)), torch.zeros_like(b[i]))) / L[i][i]
+    return torch.stack(x)
+
+
+def gauss_newton_subset_step_t(residual_fn: Callable, nearest_fn: Callable, theta_t: torch.Tensor,
+                               params: torch.Tensor, max_step: torch.Tensor, lower: torch.Tensor,
+                               upper: torch.Tensor, damping: float = 1e-3):
+    """Gauss-Newton on a random subset of s parameters per particle, particles last.
+
+    theta_t (D, N); params (N, s) distinct indices; lower, upper (D, 1).  ``nearest_fn(theta_t)`` gives
+    the correspondences (S, N) once; ``residual_fn(theta_t, idx)`` the residual terms with them fixed.
+    The s directional derivatives come from one jvp on the particles repeated s times with the same
+    correspondences, so the nearest-sphere table (the step's dominant cost) is built once, not s times.
+    The s x s normal equations get Levenberg damping.  Returns (theta_t' (D, N), energy (N,) at the input).
+    """
+    d, n = theta_t.shape
+    s = params.shape[1]
+    idx = nearest_fn(theta_t)  # (S, N)
+    rep = theta_t[:, None, :].expand(d, s, n).reshape(d, s * n)
+    idx_rep = idx[:, None, :].expand(idx.shape[0], s, n).reshape(idx.shape[0], s * n)
+    pt = params.T  # (s, N)
+    tangent = (torch.arange(d, device=params.device)[:, None, None] == pt[None]).to(theta_t.dtype)  # (D, s, N)
+    r, jr = torch.func.jvp(lambda t: residual_fn(t, idx_rep), (rep,), (tangent.reshape(d, s * n),))
+    r, jr = _pairs(r), _pairs(jr)
+    r = [a.reshape(a.shape[0], s, n)[:, 0] for a in r]  # (R, N): every copy has the same residuals
+    J = [b.reshape(b.shape[0], s, n) for b in jr]  # (R, s, N)
+    A = sum((b[:, :, None] * b[:, None]).sum(0) for b in J)  # (s, s, N)
+    g = sum((b * a[:, None]).sum(0) for a, b in zip(r, J))  # (s, N)
+    e = sum((a * a).sum(0) for a in r)
+    eye = torch.eye(s, dtype=A.dtype, device=A.device)[:, :, None]
+    A = A + eye * (damping * A.diagonal(dim1=0, dim2=1).T[None] + 1e-6)
+    delta = _cholesky_solve_small(A, -g)  # (s, N)
+    cap = max_step[pt]
+    delta = torch.clamp(delta, -cap, cap)
+    theta_new = theta_t + (delta[None] * tangent).sum(1)
+    return torch.maximum(torch.minimum(theta_new, upper), lower), e

@@ -17,10 +17,10 @@ from typing import NamedTuple
 
 import torch
 
-from ..cost import CostConfig, ObservationTensors, collision_pairs, residual_terms_t
+from ..cost import CostConfig, ObservationTensors, collision_pairs, nearest_sphere_t, residual_terms_t
 from ..model.hand import FKConstants, HandModel, fk_channels
 from ..model.layout import NUM_DOF, TRANSLATION
-from .icp import gauss_newton_step_t, gauss_newton_subset_step
+from .icp import gauss_newton_step_t, gauss_newton_subset_step_t
 from .kmeans import cluster_best, kmeans_particles
 from .pso import C1, C2, pso_move
 
@@ -129,15 +129,23 @@ def _make_steps(scale: float, cfg: OptimConfig):
                              const.sqrt_w, const.pairs)
         return r, joints_t
 
+    def residuals_with(t, idx, fr: _Frame, const: _Constants):
+        centers_t, _ = fk_channels(t, const.fk, scale)
+        return residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
+                                const.sqrt_w, const.pairs, idx)
+
+    def nearest(t, fr: _Frame, const: _Constants):
+        centers_t, _ = fk_channels(t.detach(), const.fk, scale)
+        return nearest_sphere_t(fr.points_t, centers_t, const.radii)
+
     def icp_step(x, pbest_x, pbest_e, param, fr: _Frame, const: _Constants):
-        fn = lambda t: energy_terms(t, fr, const)[0]
         if subset == 1:
+            fn = lambda t: energy_terms(t, fr, const)[0]
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
-        else:  # the (N, D) subset solver: residuals concatenated, particles first
-            fn_nd = lambda t: torch.cat(fn(t.T), dim=0).T
-            # clamped here, particles last: views of the limits passed into a scan body alias its inputs
-            x_new, e_in = gauss_newton_subset_step(fn_nd, x.T, param, const.max_step, None, None)
-            x_new = torch.maximum(torch.minimum(x_new.T, const.upper), const.lower)
+        else:
+            x_new, e_in = gauss_newton_subset_step_t(
+                lambda t, idx: residuals_with(t, idx, fr, const), lambda t: nearest(t, fr, const), x, param,
+                const.max_step, const.lower, const.upper)
         better = e_in < pbest_e
         return x_new, torch.where(better, x, pbest_x), torch.where(better, e_in, pbest_e)
 
@@ -227,18 +235,14 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     """Module-level cache of the frame function, compiled or not, keyed by everything baked into it:
     the scale, the settings, and (compiled) the shapes, so that every particle/point count gets its own
     static graph instead of recompiling one (and hitting torch.compile's recompile limit)."""
-    if cfg.compile and cfg.subset_size > 1:
-        # inductor (torch 2.13) fails on the batched linalg.solve inside the scan ("Expected positional
-        # argument ... not passed in"); the subset variant is an experiment, so it runs eagerly
-        import warnings
-
-        warnings.warn("subset_size > 1 does not compile (inductor error on linalg.solve in a scan); running eagerly")
-        cfg = replace(cfg, compile=False)
     key = (scale, repr(replace(cfg, particles=None, generations=0)), shape if cfg.compile else None)
     fn = _COMPILED.get(key)
     if fn is None:
         fn = _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
         if cfg.compile:
+            # every key compiles the same code object (``run``), and dynamo counts recompilations per code
+            # object (limit 8): a benchmark sweeping particle and point counts would hit it
+            torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
             fn = torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
         _COMPILED[key] = fn
     return fn

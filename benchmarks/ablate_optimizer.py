@@ -1,0 +1,84 @@
+"""What each optimizer-side optimisation buys, measured in one run: the compiled ICP-PSO frame
+(32 particles x 20 generations x 10 steps, k = 4, 256 points) with one option taken away at a time,
+against eager.  Each variant compiles its own graph (30-60 s each); medians over repeats after that.
+
+    python benchmarks/ablate_optimizer.py [--repeats 15] [--threads 2] [--markdown out.md]
+
+Variants: the shipped configuration (generations and steps as nested scans: the graph holds one
+generation's code); without inductor's C++ wrapper; with inductor's bounds check on every gathered
+element; the 20 generations unrolled in the graph (scan over the steps only); eager.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--repeats", type=int, default=15)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--markdown", default=None)
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    from torchhand import Camera, HandModel, OptimConfig, Optimizer, init_particles, observe
+    from torchhand.cost import ObservationTensors
+    from torchhand.optim import icp_pso
+    from torchhand.synth import render_frame
+    from torchhand.synth.motion import subject1_motion
+    from torchhand.tracker import wrist_cut_plane
+
+    model = HandModel(scale=1.1)
+    theta = torch.as_tensor(subject1_motion())[0].float()
+    obs = observe(render_frame(theta, scale=1.1, seed=0), Camera.msra(), generator=torch.Generator().manual_seed(0),
+                  cut=wrist_cut_plane(model, theta, 15))
+    ot = ObservationTensors.from_observation(obs)
+    init = init_particles(model, theta, 32, torch.Generator().manual_seed(0))
+    shipped = (dict(icp_pso._OPTIONS), icp_pso._LOOP)
+    variants = [
+        ("shipped: one compiled call per frame, C++ wrapper, no per-gather bounds check", shipped[0], "scan", True),
+        ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True),
+        ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True),
+        ("generations unrolled in the graph (scan over the steps only)", shipped[0], "scan-steps", True),
+        ("eager", shipped[0], "python", False),
+    ]
+    rows = []
+    for name, options, loop, comp in variants:
+        icp_pso._OPTIONS.clear()
+        icp_pso._OPTIONS.update(options)
+        icp_pso._LOOP = loop
+        icp_pso._COMPILED.clear()
+        torch._dynamo.reset()
+        opt = Optimizer(model, OptimConfig(compile=comp))
+        t0 = time.perf_counter()
+        first = opt(ot, init, torch.Generator().manual_seed(1))
+        first_s = time.perf_counter() - t0
+        ts = []
+        for _ in range(a.repeats if comp else max(3, a.repeats // 5)):
+            t0 = time.perf_counter()
+            opt(ot, init, torch.Generator().manual_seed(1))
+            ts.append(time.perf_counter() - t0)
+        rows.append((name, float(np.median(ts) * 1e3), first_s, float(first.best_cost)))
+        print(f"{name}: {rows[-1][1]:.1f} ms/frame (first call {first_s:.1f} s)", flush=True)
+    icp_pso._OPTIONS.clear()
+    icp_pso._OPTIONS.update(shipped[0])
+    icp_pso._LOOP = shipped[1]
+    base = rows[0][1]
+    md = [f"ablate_optimizer: {os.cpu_count()} cores, torch {torch.__version__}, {a.threads} threads, load average "
+          f"{os.getloadavg()[0]:.1f}; ICP-PSO 32 x 20 x 10, k = 4, 256 points; medians", "",
+          "| variant | ms per frame | vs shipped | first call (s) | best cost |", "|---|---|---|---|---|"]
+    md += [f"| {n} | {ms:.1f} | {ms / base:.2f}x | {fs:.1f} | {c:.1f} |" for n, ms, fs, c in rows]
+    text = "\n".join(md) + "\n"
+    print(text)
+    if a.markdown:
+        Path(a.markdown).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
