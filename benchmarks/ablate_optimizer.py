@@ -6,7 +6,9 @@ against eager.  Each variant compiles its own graph (30-60 s each); medians over
 
 Variants: the shipped configuration (generations and steps as nested scans: the graph holds one
 generation's code); without inductor's C++ wrapper; with inductor's bounds check on every gathered
-element; the 20 generations unrolled in the graph (scan over the steps only); eager.
+element; eager; the subset ICP step for comparison.  ``--unrolled`` adds the 20 generations unrolled in
+the graph (a scan over the steps only): its compile did not finish in 8 minutes on this machine, which
+is why the generations are a scan too.
 """
 from __future__ import annotations
 
@@ -24,6 +26,8 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=15)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--markdown", default=None)
+    p.add_argument("--unrolled", action="store_true",
+                   help="also the 20 generations unrolled in one graph (its compile ran > 8 min here)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     from torchhand import Camera, HandModel, OptimConfig, Optimizer, init_particles, observe
@@ -44,17 +48,19 @@ def main(argv=None) -> int:
         ("shipped: one compiled call per frame, C++ wrapper, no per-gather bounds check", shipped[0], "scan", True),
         ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True),
         ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True),
-        ("generations unrolled in the graph (scan over the steps only)", shipped[0], "scan-steps", True),
         ("eager", shipped[0], "python", False),
     ]
+    if a.unrolled:
+        variants.insert(3, ("generations unrolled in the graph (scan over the steps only)", shipped[0], "scan-steps", True))
+    extra = [("for comparison: the subset ICP step, 3 parameters per step (configs/accurate.yaml)", 3)]
     rows = []
-    for name, options, loop, comp in variants:
+    for name, options, loop, comp, *subset in variants + [(n, shipped[0], "scan", True, k) for n, k in extra]:
         icp_pso._OPTIONS.clear()
         icp_pso._OPTIONS.update(options)
         icp_pso._LOOP = loop
         icp_pso._COMPILED.clear()
         torch._dynamo.reset()
-        opt = Optimizer(model, OptimConfig(compile=comp))
+        opt = Optimizer(model, OptimConfig(compile=comp, subset_size=subset[0] if subset else 1))
         t0 = time.perf_counter()
         first = opt(ot, init, torch.Generator().manual_seed(1))
         first_s = time.perf_counter() - t0

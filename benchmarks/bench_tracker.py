@@ -106,6 +106,7 @@ def main(argv=None) -> int:
 
     depths, joints, poses = _clip(frames)
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
+    base = replace(base, optim=replace(base.optim, compile=False))  # the eager reference; compiled below
     out = {"cores": os.cpu_count(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
            "config": "paper (ICP-PSO, 32 particles, 20 generations, m=10, k=4, 256 points, finger init)",
            "loadavg_start": os.getloadavg()}

@@ -13,3 +13,4 @@ optim:
   generations: 10
   icp_steps: 10
   clusters: 4
+  compile: true    # one compiled call per frame (~30 s to compile once); false runs eagerly, ~75x slower

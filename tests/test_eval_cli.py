@@ -59,7 +59,7 @@ def test_synth_writes_a_readable_subject(synth_dir):
 def test_eval_single_frame_json(synth_dir, tmp_path):
     out = tmp_path / "t1.json"
     rc = main(["eval", "single-frame", str(synth_dir), "--frames", "0:1", "--methods", "pso,icp-pso-k4",
-               "--generations", "3", "--inits", "1", "--json", str(out), "--plots", str(tmp_path)])
+               "--generations", "3", "--inits", "1", "--no-compile", "--json", str(out), "--plots", str(tmp_path)])
     assert rc == 0
     r = json.loads(out.read_text())["results"]
     for m in ("pso", "icp-pso-k4"):
@@ -98,3 +98,25 @@ def test_track_real_sr305_frames(tmp_path, tiny_config):
 def test_cli_errors_are_clear(tmp_path, capsys):
     assert main(["eval", "msra14", str(tmp_path / "missing")]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_synth_sphere_renderer_puts_points_on_the_model(tmp_path):
+    """`synth --renderer spheres` renders the cost's own model: at the ground-truth pose every sampled
+    point lies on a sphere surface up to the median filter's smoothing at the silhouette (RMS < 1 mm),
+    while the LibHand mesh render of the same pose, forearm cut off, leaves millimetres of misfit."""
+    from torchhand import Camera, Cost, HandModel, observe
+    from torchhand.tracker import wrist_cut_plane
+    from torchhand.data.msra14 import open_subject
+    from torchhand.synth.motion import subject1_motion
+
+    assert main(["synth", "msra14", str(tmp_path / "s"), "--frames", "0:1", "--renderer", "spheres"]) == 0
+    assert main(["synth", "msra14", str(tmp_path / "m"), "--frames", "0:1", "--no-noise"]) == 0
+    model = HandModel(scale=1.1)
+    theta = torch.as_tensor(subject1_motion())[:1].float()
+    rms = {}
+    for kind in ("s", "m"):
+        obs = observe(open_subject(tmp_path / kind, "Subject1").depth(0), Camera.msra(),
+                      generator=torch.Generator().manual_seed(0), cut=wrist_cut_plane(model, theta[0], 15))
+        p = Cost(model, obs).residual_terms(theta)[0] / Cost(model, obs).sqrt_w[0]
+        rms[kind] = float(p.pow(2).mean().sqrt())
+    assert rms["s"] < 1.0 and rms["m"] > 2 * rms["s"], rms

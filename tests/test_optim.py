@@ -111,17 +111,32 @@ def test_same_seed_same_result(model, frames):
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
 
 
-@pytest.mark.parametrize("method", ["icp-pso", "icp", "pso"])
-def test_compiled_matches_eager(model, frames, method):
+@pytest.mark.parametrize("method,subset", [("icp-pso", 1), ("icp", 1), ("pso", 1), ("icp-pso", 3)])
+def test_compiled_matches_eager(model, frames, method, subset):
     """torch.compile changes float rounding only: same seed, same pose to within a fraction of a mm.
-    Every method: each compiles to its own graph (ICP once failed to compile: a scan body returned
-    its velocity input unchanged)."""
+    Every method and the subset ICP step: each compiles to its own graph (ICP once failed to compile:
+    a scan body returned its velocity input unchanged; the subset step: linalg.solve in the scan)."""
     theta, obs = frames[2]
     start = perturb_to_level(model, theta, 15, 25, 1, torch.Generator().manual_seed(3))[0]
     init = init_particles(model, start, 8, torch.Generator().manual_seed(0))
-    cfg = dict(method=method, generations=2, particles=8, icp_steps=3)
+    cfg = dict(method=method, generations=2, particles=8, icp_steps=3, subset_size=subset)
     eager = Optimizer(model, OptimConfig(**cfg))(obs, init, torch.Generator().manual_seed(1))
     comp = Optimizer(model, OptimConfig(compile=True, **cfg))(obs, init, torch.Generator().manual_seed(1))
     d = joint_error(model.joints(eager.best[None]), model.joints(comp.best[None]))
     assert d.item() < 0.5
     assert comp.best_cost.item() == pytest.approx(eager.best_cost.item(), rel=1e-3)
+
+
+@pytest.mark.parametrize("s", [1, 2, 3, 5])
+def test_small_cholesky_matches_linalg_solve(s):
+    """The unrolled solver of the subset ICP step against LAPACK on random SPD systems (float64: the
+    only difference is rounding, so 1e-9 relative)."""
+    from torchhand.optim.icp import _cholesky_solve_small
+
+    g = torch.Generator().manual_seed(s)
+    M = torch.randn(64, s, s, generator=g, dtype=torch.float64)
+    A = M @ M.transpose(1, 2) + 0.1 * torch.eye(s, dtype=torch.float64)
+    b = torch.randn(64, s, generator=g, dtype=torch.float64)
+    ref = torch.linalg.solve(A, b[..., None])[..., 0]
+    ours = _cholesky_solve_small(A.permute(1, 2, 0), b.T).T
+    assert torch.allclose(ours, ref, rtol=1e-9, atol=1e-9)

@@ -47,10 +47,10 @@ def _tracker_config(a):
     from .tracker import TrackerConfig
 
     cfg = TrackerConfig.load(a.config) if getattr(a, "config", None) else TrackerConfig.load("paper.yaml")
-    if getattr(a, "compile", False):
+    if getattr(a, "compile", None) is not None:  # the flag overrides the preset (presets compile)
         from dataclasses import replace
 
-        cfg = replace(cfg, optim=replace(cfg.optim, compile=True), forth=replace(cfg.forth, compile=True))
+        cfg = replace(cfg, optim=replace(cfg.optim, compile=a.compile), forth=replace(cfg.forth, compile=a.compile))
     return cfg
 
 
@@ -74,7 +74,8 @@ def _overlay_writer(out_dir: Path, every: int):
 def cmd_synth(a) -> int:
     from .synth.dataset import synthesize_subject
 
-    folder = synthesize_subject(a.out_dir, a.subject, a.frames, a.scale, a.noise, a.seed, a.source, a.num_random)
+    folder = synthesize_subject(a.out_dir, a.subject, a.frames, a.scale, a.noise, a.seed, a.source, a.num_random,
+                                renderer=a.renderer)
     print(f"wrote {folder}")
     return 0
 
@@ -218,7 +219,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--frames", type=int, default=40)
     d.add_argument("--rerender", action="store_true")
     d.add_argument("--config", default=None, help="tracker preset YAML (default configs/paper.yaml)")
-    _add_bool(d, "compile", False, "torch.compile the optimizer (10-60 s one-time cost)")
+    _add_bool(d, "compile", None, "torch.compile the optimizer (10-60 s one-time cost) (default: as the preset says; the presets compile)")
     d.add_argument("--threads", type=int, default=None)
     d.set_defaults(func=cmd_demo)
 
@@ -233,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--source", choices=["msra14", "random"], default="msra14", help="subject-1 motion or sampled poses")
     m.add_argument("--num-random", type=int, default=200)
+    m.add_argument("--renderer", choices=["mesh", "spheres"], default="mesh",
+                   help="LibHand polygon mesh (default), or the 48-sphere model itself (hand only, noise-free: "
+                        "the cost's exact global minimum, to separate optimizer from model error)")
     m.set_defaults(func=cmd_synth)
 
     e = sub.add_parser("eval", help="the paper's experiments")
@@ -248,7 +252,7 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--json", default=None)
     sf.add_argument("--plots", default=None, help="directory for fig5/fig6 PNGs and table1.md")
     sf.add_argument("--sweep", action="store_true", help="also run the particle-count sweep (Fig. 6)")
-    _add_bool(sf, "compile", False, "torch.compile the optimizers")
+    _add_bool(sf, "compile", True, "torch.compile the optimizers (eager is ~75x slower)")
     sf.add_argument("--wrist-cut-mm", type=float, default=15.0,
                     help="drop depth this far past the ground-truth wrist (the forearm side); negative keeps it")
     sf.add_argument("--subset-size", type=int, default=1, help="parameters per ICP step (1 = the paper's)")
@@ -264,7 +268,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--json", default=None)
     tr.add_argument("--plot", default=None)
     tr.add_argument("--config", default=None)
-    _add_bool(tr, "compile", False, "torch.compile the optimizer")
+    _add_bool(tr, "compile", None, "torch.compile the optimizer (default: as the preset says; the presets compile)")
     tr.add_argument("--threads", type=int, default=None)
     tr.set_defaults(func=cmd_eval_msra14)
 
@@ -277,7 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     t2.add_argument("--json", default=None)
     t2.add_argument("--plot", default=None, help="per-frame error curves of every row (Fig. 7)")
     t2.add_argument("--config", default=None)
-    _add_bool(t2, "compile", False, "torch.compile the optimizers")
+    _add_bool(t2, "compile", None, "torch.compile the optimizers (default: as the preset says; the presets compile)")
     t2.add_argument("--threads", type=int, default=None)
     t2.set_defaults(func=cmd_eval_table2)
 
@@ -289,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
     t.add_argument("--config", default=None)
-    _add_bool(t, "compile", False, "torch.compile the optimizer")
+    _add_bool(t, "compile", None, "torch.compile the optimizer (default: as the preset says; the presets compile)")
     t.add_argument("--threads", type=int, default=None)
     t.set_defaults(func=cmd_track)
 

@@ -6,6 +6,9 @@ derivative J = dr/dtheta_j in one pass; the 1-D Gauss-Newton step is -<r, J> / <
 nearest-sphere correspondences are recomputed inside every residual evaluation.  The step is capped
 per parameter (mm for position, rad for angles) so a flat or kinked residual cannot blow it up, and
 the move is clamped into the joint limits.
+
+The subset variant (``gauss_newton_subset_step_t``, the issue's "small random subset") moves s random
+parameters per step by a damped s x s Gauss-Newton solve.
 """
 from __future__ import annotations
 
@@ -53,33 +56,6 @@ def gauss_newton_step(residual_fn: Callable[[torch.Tensor], torch.Tensor], theta
     delta = torch.clamp(-g / (h + 1e-9), -cap, cap)
     theta_new = theta + delta[:, None] * tangent
     theta_new = torch.maximum(torch.minimum(theta_new, upper), lower)
-    return theta_new, (r * r).sum(-1)
-
-
-def gauss_newton_subset_step(residual_fn: Callable[[torch.Tensor], torch.Tensor], theta: torch.Tensor,
-                             params: torch.Tensor, max_step: torch.Tensor, lower: torch.Tensor | None,
-                             upper: torch.Tensor | None, damping: float = 1e-3):
-    """Gauss-Newton on a random subset of s parameters per particle. params (N, s) distinct indices.
-
-    The s directional derivatives come from one jvp on the particles repeated s times; the s x s
-    normal equations are solved per particle with Levenberg damping.  Returns (theta', energy (N,)).
-    """
-    n, d = theta.shape
-    s = params.shape[1]
-    tangents = torch.nn.functional.one_hot(params, d).to(theta.dtype)  # (N, s, D)
-    rep = theta[:, None].expand(n, s, d).reshape(n * s, d)
-    r, jr = torch.func.jvp(residual_fn, (rep,), (tangents.reshape(n * s, d),))
-    r = r.reshape(n, s, -1)[:, 0]
-    J = jr.reshape(n, s, -1)  # (N, s, R)
-    A = J @ J.transpose(1, 2)
-    A = A + damping * torch.diag_embed(A.diagonal(dim1=1, dim2=2) + 1e-6)
-    b = -(J @ r[:, :, None])
-    delta = torch.linalg.solve(A, b)[..., 0]  # (N, s)
-    cap = max_step[params]
-    delta = torch.clamp(delta, -cap, cap)
-    theta_new = theta + (delta[:, :, None] * tangents).sum(1)
-    if lower is not None:  # None: the caller clamps
-        theta_new = torch.maximum(torch.minimum(theta_new, upper), lower)
     return theta_new, (r * r).sum(-1)
 
 

@@ -222,12 +222,14 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
 
 _COMPILED: dict = {}
 _LOOP = "scan"
-# Inductor options of the compiled frame (measured per frame, benchmarks/README.md):
-# - cpp_wrapper: the Python wrapper of a compiled step allocates ~40 buffers and checks ~20 inputs per
-#   call, in C++ that costs next to nothing (116 -> 70 ms, same compile time);
-# - assert_indirect_indexing off: no bounds check per gathered element (64 -> 54 ms).  Every index in
-#   the hot path is in range by construction: sphere slots are masked to 6 bits and clamped, map lookups
-#   are clamped as integers (cost.py), the rest are constant tables.
+# Inductor options of the compiled frame.  Both were measured while the frame was still several
+# compiled calls (116 -> 70 ms for the C++ wrapper, 64 -> 54 ms without bounds checks); with one call per
+# frame they are worth 0-25% (benchmarks/ablate_optimizer.py, two runs: 41.2 vs 51.3 / 49.1 ms and
+# 52.7 vs 52.3 / 53.0 ms per frame), the size of this machine's noise.
+# - cpp_wrapper: the Python wrapper of a compiled call allocates buffers and checks inputs per call;
+# - assert_indirect_indexing off: no bounds check per gathered element.  Every index in the hot path is
+#   in range by construction: sphere slots are masked to 6 bits and clamped, map lookups are clamped as
+#   integers (cost.py), the rest are constant tables.
 _OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False}
 
 

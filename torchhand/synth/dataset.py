@@ -6,7 +6,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..baselines.sphere_render import render_spheres
 from ..data.msra14 import write_subject
+from ..sensing.camera import Camera
 from ..model.hand import HandModel
 from .motion import sample_poses, subject1_motion
 from .noise import NoiseConfig
@@ -32,14 +34,19 @@ def parse_frames(spec: str | None, total: int) -> range:
 
 def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: str | None = None,
                        scale: float = 1.1, noise: bool = True, seed: int = 0, source: str = "msra14",
-                       num_random: int = 200, progress: bool = True, overwrite: bool = True) -> Path:
+                       num_random: int = 200, progress: bool = True, overwrite: bool = True,
+                       renderer: str = "mesh") -> Path:
     """Render poses with the LibHand mesh and write ``out_dir/subject`` (``%06d_depth.bin`` + ``joint.txt``).
 
     source: "msra14" (the fitted subject-1 motion, 200 frames) or "random" (``num_random`` sampled poses).
     The ground-truth joints are the model's at ``scale`` (the same anatomical points as the dataset's).
+    renderer: "mesh" (the LibHand mesh in its scene: noise, wristband, forearm) or "spheres" (the
+    48-sphere model alone, exact depth, no noise: the cost's global minimum is the ground truth).
     Returns the subject folder.  Also writes ``poses.npy`` (F, 26) beside the data, which our tools
     do not need (they read joint.txt only) but which is handy for analysis.
     """
+    if renderer not in ("mesh", "spheres"):
+        raise ValueError(f"renderer must be 'mesh' or 'spheres', got {renderer!r}")
     model = HandModel(scale=scale)
     if source == "msra14":
         poses = torch.as_tensor(subject1_motion())
@@ -61,7 +68,12 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
 
             it = tqdm(it, desc=f"render {subject}", unit="frame")
         for i in it:
-            yield render_frame(poses[i], scale=scale, config=cfg, seed=rng)
+            if renderer == "spheres":
+                with torch.no_grad():
+                    centers, _ = model(poses[i][None])
+                yield render_spheres(centers.double(), model.radii.double(), Camera.msra())[0].float().numpy()
+            else:
+                yield render_frame(poses[i], scale=scale, config=cfg, seed=rng)
 
     folder = write_subject(out_dir, subject, frames_iter(), joints, overwrite=overwrite)
     np.save(folder / "poses.npy", poses.numpy())
