@@ -88,7 +88,7 @@ def cmd_eval_single(a) -> int:
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     cut = None if a.wrist_cut_mm < 0 else a.wrist_cut_mm
     r = run_single_frame(a.data_dir, a.subject, a.frames, methods, a.generations, a.inits, a.seed, compile=a.compile,
-                         wrist_cut_mm=cut, subset_size=a.subset_size)
+                         wrist_cut_mm=cut, subset_size=a.subset_size, elitist=a.elitist)
     table = markdown_table(r)
     print(table)
     if a.plots:
@@ -256,6 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--wrist-cut-mm", type=float, default=15.0,
                     help="drop depth this far past the ground-truth wrist (the forearm side); negative keeps it")
     sf.add_argument("--subset-size", type=int, default=1, help="parameters per ICP step (1 = the paper's)")
+    sf.add_argument("--elitist", action="store_true",
+                    help="ICP-PSO keeps each cluster's best out of the PSO move (not in the paper)")
     sf.add_argument("--threads", type=int, default=None)
     sf.set_defaults(func=cmd_eval_single)
     tr = es.add_parser("msra14", help="Table 2 / Fig. 7 tracking on an MSRA-format subject")

@@ -35,6 +35,8 @@ class OptimConfig:
     (32, 40, 128).  icp_steps: m.  clusters: k (forced to 1 for PSO, unused for ICP).
     subset_size: parameters per ICP step (1 = the paper's single random parameter; >1 solves a small
     Gauss-Newton system on a random subset).  max_step_mm / max_step_rad cap one ICP step.
+    elitist: not in the paper: each cluster's best particle skips the PSO move and restarts the next
+    generation's ICP steps from its best pose (measured in the README, Table 1).
     """
 
     method: str = "icp-pso"
@@ -48,6 +50,7 @@ class OptimConfig:
     max_step_rad: float = 0.2
     c1: float = C1
     c2: float = C2
+    elitist: bool = False
     compile: bool = False
 
     def __post_init__(self):
@@ -121,7 +124,7 @@ def _make_steps(scale: float, cfg: OptimConfig):
     in): ``icp_step`` (one partial Gauss-Newton step on all particles with the personal-best update) and
     ``finish`` (evaluate, update bests, k-means, PSO move).  State is particles last: x, v, pbest_x (26, N)."""
     k, move = cfg.k, cfg.method != "icp"
-    kmeans_iters, subset, c1, c2 = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2
+    kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
 
     def energy_terms(t, fr: _Frame, const: _Constants):
         centers_t, joints_t = fk_channels(t, const.fk, scale)
@@ -157,8 +160,13 @@ def _make_steps(scale: float, cfg: OptimConfig):
         pbest_e = torch.where(better, e, pbest_e)
         if move:
             labels = kmeans_particles(joints_t.permute(2, 1, 0), e, k, kmeans_iters)
-            g = pbest_x.index_select(1, cluster_best(labels, pbest_e, k))
+            gi = cluster_best(labels, pbest_e, k)
+            g = pbest_x.index_select(1, gi)
             x, v = pso_move(x, v, pbest_x, g, r1, r2, const.lower, const.upper, c1, c2)
+            if elitist:  # each cluster's best stays at its best pose, at rest, for the next ICP steps
+                elite = gi == torch.arange(gi.shape[0], device=gi.device)
+                x = torch.where(elite, pbest_x, x)
+                v = torch.where(elite, torch.zeros_like(v), v)
         else:  # ICP has no velocity; a scan body must not return its input unchanged (aliasing)
             v = v.clone()
         best_e, best = pbest_e.min(0, keepdim=True)
