@@ -82,11 +82,12 @@ def test_gauss_newton_step_is_capped_and_clamped(model, frames):
     assert torch.allclose(e, cost(x).total, rtol=1e-4)
 
 
-@pytest.mark.parametrize("method", ["icp-pso-k4", "icp", "pso"])
-def test_optimizers_lower_cost_and_error(model, frames, method):
-    """Tiny budgets: every method must reduce the cost and (on average) the joint error."""
+@pytest.mark.parametrize("method,extra", [("icp-pso-k4", {}), ("icp", {}), ("pso", {}),
+                                          ("icp-pso-k4", {"elitist": True}), ("icp-pso-k4", {"subset_size": 3})])
+def test_optimizers_lower_cost_and_error(model, frames, method, extra):
+    """Tiny budgets: every method and variant must reduce the cost and (on average) the joint error."""
     g = torch.Generator().manual_seed(0)
-    opt = Optimizer(model, OptimConfig.named(method, generations=6, particles=16))
+    opt = Optimizer(model, OptimConfig.named(method, generations=6, particles=16, **extra))
     before, after = [], []
     for theta, obs in frames:
         truth = model.joints(theta[None])
