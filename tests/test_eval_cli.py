@@ -120,3 +120,13 @@ def test_synth_sphere_renderer_puts_points_on_the_model(tmp_path):
         p = Cost(model, obs).residual_terms(theta)[0] / Cost(model, obs).sqrt_w[0]
         rms[kind] = float(p.pow(2).mean().sqrt())
     assert rms["s"] < 1.0 and rms["m"] > 2 * rms["s"], rms
+
+
+def test_bench_passes_its_options_through(capsys):
+    """`torchhand bench --opt` reaches benchmarks/bench_tracker.py's own parser (argparse's REMAINDER
+    alone rejected a leading option): an unknown option is reported by the benchmark's usage line."""
+    with pytest.raises(SystemExit) as e:
+        main(["bench", "--no-such-option"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--quick" in err and "--no-such-option" in err
