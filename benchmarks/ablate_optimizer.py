@@ -44,23 +44,26 @@ def main(argv=None) -> int:
     ot = ObservationTensors.from_observation(obs)
     init = init_particles(model, theta, 32, torch.Generator().manual_seed(0))
     shipped = (dict(icp_pso._OPTIONS), icp_pso._LOOP)
+    # (name, inductor options, loop, compiled, parameters per ICP step)
     variants = [
-        ("shipped: one compiled call per frame, C++ wrapper, no per-gather bounds check", shipped[0], "scan", True),
-        ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True),
-        ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True),
-        ("eager", shipped[0], "python", False),
+        ("shipped: one compiled call per frame, C++ wrapper, no per-gather bounds check", shipped[0], "scan", True, 1),
+        ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True, 1),
+        ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True, 1),
+        ("eager", shipped[0], "python", False, 1),
+        ("for comparison: the subset ICP step, 3 parameters per step (configs/accurate.yaml)", shipped[0], "scan",
+         True, 3),
     ]
     if a.unrolled:
-        variants.insert(3, ("generations unrolled in the graph (scan over the steps only)", shipped[0], "scan-steps", True))
-    extra = [("for comparison: the subset ICP step, 3 parameters per step (configs/accurate.yaml)", 3)]
+        variants.insert(3, ("generations unrolled in the graph (scan over the steps only)", shipped[0], "scan-steps",
+                            True, 1))
     rows = []
-    for name, options, loop, comp, *subset in variants + [(n, shipped[0], "scan", True, k) for n, k in extra]:
+    for name, options, loop, comp, subset in variants:
         icp_pso._OPTIONS.clear()
         icp_pso._OPTIONS.update(options)
         icp_pso._LOOP = loop
         icp_pso._COMPILED.clear()
         torch._dynamo.reset()
-        opt = Optimizer(model, OptimConfig(compile=comp, subset_size=subset[0] if subset else 1))
+        opt = Optimizer(model, OptimConfig(compile=comp, subset_size=subset))
         t0 = time.perf_counter()
         first = opt(ot, init, torch.Generator().manual_seed(1))
         first_s = time.perf_counter() - t0

@@ -12,6 +12,10 @@ def _add_bool(p, name: str, default: bool, help: str):
     p.add_argument(f"--{name}", dest=name.replace("-", "_"), action=argparse.BooleanOptionalAction, default=default, help=help)
 
 
+_COMPILE_HELP = ("torch.compile the optimizer, 10-60 s once (default: as the preset says; the presets "
+                 "compile, --no-compile runs eagerly, ~75x slower)")
+
+
 def _threads(n):
     import torch
 
@@ -219,7 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--frames", type=int, default=40)
     d.add_argument("--rerender", action="store_true")
     d.add_argument("--config", default=None, help="tracker preset YAML (default configs/paper.yaml)")
-    _add_bool(d, "compile", None, "torch.compile the optimizer (10-60 s one-time cost) (default: as the preset says; the presets compile)")
+    _add_bool(d, "compile", None, _COMPILE_HELP)
     d.add_argument("--threads", type=int, default=None)
     d.set_defaults(func=cmd_demo)
 
@@ -270,7 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--json", default=None)
     tr.add_argument("--plot", default=None)
     tr.add_argument("--config", default=None)
-    _add_bool(tr, "compile", None, "torch.compile the optimizer (default: as the preset says; the presets compile)")
+    _add_bool(tr, "compile", None, _COMPILE_HELP)
     tr.add_argument("--threads", type=int, default=None)
     tr.set_defaults(func=cmd_eval_msra14)
 
@@ -283,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     t2.add_argument("--json", default=None)
     t2.add_argument("--plot", default=None, help="per-frame error curves of every row (Fig. 7)")
     t2.add_argument("--config", default=None)
-    _add_bool(t2, "compile", None, "torch.compile the optimizers (default: as the preset says; the presets compile)")
+    _add_bool(t2, "compile", None, _COMPILE_HELP)
     t2.add_argument("--threads", type=int, default=None)
     t2.set_defaults(func=cmd_eval_table2)
 
@@ -295,7 +299,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
     t.add_argument("--config", default=None)
-    _add_bool(t, "compile", None, "torch.compile the optimizer (default: as the preset says; the presets compile)")
+    _add_bool(t, "compile", None, _COMPILE_HELP)
     t.add_argument("--threads", type=int, default=None)
     t.set_defaults(func=cmd_track)
 

@@ -40,16 +40,16 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
                      methods=METHODS, generations: int = 20, inits_per_level: int = 10, seed: int = 0,
                      particles: dict | None = None, compile: bool = False, progress: bool = True,
                      cost_config: CostConfig | None = None, wrist_cut_mm: float | None = 15.0,
-                     subset_size: int = 1, optim_overrides: dict | None = None, elitist: bool = False) -> dict:
+                     subset_size: int = 1, elitist: bool = False) -> dict:
     """Run Table 1 on an MSRA-format subject. Returns {"results": {method: {level: summary}},
     "traces": {method: {"cost": (G,), "error_mm": (G,)}} (mean over level-1 runs, for Fig. 5), ...}.
 
     wrist_cut_mm: drop depth beyond a plane this far past the ground-truth wrist (what the tracker does
     from its last pose, ``Tracker._wrist_cut``).  The paper's synthetic frames hold the hand alone; ours
     also render a forearm behind a wristband, and depth bridging the band pulls the palm spheres toward
-    the arm.  None keeps the forearm side in.  subset_size: parameters per ICP step (OptimConfig);
-    optim_overrides: further OptimConfig fields for every method.  elitist: the ICP-PSO methods keep each
-    cluster's best out of the PSO move (``OptimConfig.elitist``; the PSO and ICP baselines stay the paper's)."""
+    the arm.  None keeps the forearm side in.  subset_size: parameters per ICP step (OptimConfig).
+    elitist: the ICP-PSO methods keep each cluster's best out of the PSO move (``OptimConfig.elitist``; the
+    PSO and ICP baselines stay the paper's)."""
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; choose from {', '.join(METHODS)}")
@@ -60,8 +60,7 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
     sel = parse_frames(frames, len(sub))
     opts = {m: Optimizer(model, OptimConfig.named(m, generations=generations, compile=compile, subset_size=subset_size,
                                                   particles=(particles or {}).get(m),
-                                                  **{**(optim_overrides or {}),
-                                                     **({"elitist": True} if elitist and m.startswith("icp-pso") else {})}),
+                                                  elitist=elitist and m.startswith("icp-pso")),
                          cost_config) for m in methods}
     errors = {m: {lv: [] for lv in LEVEL_NAMES} for m in methods}
     traces = {m: {"cost": [], "error_mm": []} for m in methods}

@@ -126,16 +126,12 @@ def _make_steps(scale: float, cfg: OptimConfig):
     k, move = cfg.k, cfg.method != "icp"
     kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
 
-    def energy_terms(t, fr: _Frame, const: _Constants):
+    def energy_terms(t, fr: _Frame, const: _Constants, idx=None):
+        """Residual terms and joints at t; idx (S, N): fixed correspondences (default: nearest spheres)."""
         centers_t, joints_t = fk_channels(t, const.fk, scale)
         r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
-                             const.sqrt_w, const.pairs)
+                             const.sqrt_w, const.pairs, idx)
         return r, joints_t
-
-    def residuals_with(t, idx, fr: _Frame, const: _Constants):
-        centers_t, _ = fk_channels(t, const.fk, scale)
-        return residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
-                                const.sqrt_w, const.pairs, idx)
 
     def nearest(t, fr: _Frame, const: _Constants):
         centers_t, _ = fk_channels(t.detach(), const.fk, scale)
@@ -147,7 +143,7 @@ def _make_steps(scale: float, cfg: OptimConfig):
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
         else:
             x_new, e_in = gauss_newton_subset_step_t(
-                lambda t, idx: residuals_with(t, idx, fr, const), lambda t: nearest(t, fr, const), x, param,
+                lambda t, idx: energy_terms(t, fr, const, idx)[0], lambda t: nearest(t, fr, const), x, param,
                 const.max_step, const.lower, const.upper)
         better = e_in < pbest_e
         return x_new, torch.where(better, x, pbest_x), torch.where(better, e_in, pbest_e)

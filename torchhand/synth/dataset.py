@@ -8,8 +8,8 @@ import torch
 
 from ..baselines.sphere_render import render_spheres
 from ..data.msra14 import write_subject
-from ..sensing.camera import Camera
 from ..model.hand import HandModel
+from ..sensing.camera import Camera
 from .motion import sample_poses, subject1_motion
 from .noise import NoiseConfig
 from .scene import SceneConfig, render_frame
