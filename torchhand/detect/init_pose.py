@@ -24,6 +24,12 @@ the 16 free parameters, every step clamped into the joint limits.  The lowest E 
 
 The kinematics of straight fingers is short (one rotation pair per finger), so it is evaluated here from
 the model's own buffers instead of the full 48-sphere forward pass; a test holds the two together.
+
+The solver runs in numpy, float64.  Its arrays are tiny (at most 60 hypotheses x 43 residuals x 16
+unknowns), so it is bound by the per-operation overhead, which is several times lower in numpy than in
+torch.  Measured on 30 frames of the synthetic subject-1 sequence, one run: 8.0 ms per frame with the
+same solver in torch, 4.9 ms in numpy, identical poses; torch.compile of the torch solver took 46 s to
+compile and ran slower than eager (8.5 ms).
 """
 from __future__ import annotations
 
@@ -56,7 +62,7 @@ class InitConfig:
         costs 0.45 mm) settles that without moving well-determined poses.
     iters: Levenberg-Marquardt iterations.  Measured on 24 open-hand frames (mean Eq. 5 cost of the
         winner / mean 6-joint error): 109 / 23.3 mm at the rigid start, 16.3 / 12.6 after 2, 14.5 / 12.5
-        after 3, 14.0 / 10.9 after 4, 13.9 / 10.9 after 10.  Each iteration costs ~0.7 ms.
+        after 3, 14.0 / 10.9 after 4, 13.9 / 10.9 after 10.
     damping: initial Levenberg-Marquardt damping (relative to the normal matrix diagonal).
     irls_eps_mm, irls_eps_rad: floor of the IRLS residual norms (the sum of norms is not smooth at 0).
     curl: (mcp_flex, pip, dip) of undetected fingers as fractions of their upper limits: a loose fist.
@@ -97,79 +103,81 @@ class StraightFingerKinematics:
     """Tips, finger directions and palm normal of ``model`` with straight fingers (pip = dip = 0).
 
     Evaluated from the model's buffers: with pip = dip = 0 each finger is one rigid body rotated by its
-    abduction and flexion at the MCP.  Call with q (B, 16) = 6 global DOFs + (abd, flex) x 5 ->
-    tips (B, 5, 3), directions (B, 5, 3) unit (MCP -> tip), palm normal (B, 3) unit (palm side).
+    abduction and flexion at the MCP.  Call with q (B, 16) tensor = 6 global DOFs + (abd, flex) x 5 ->
+    tips (B, 5, 3), directions (B, 5, 3) unit (MCP -> tip), palm normal (B, 3) unit (palm side), float64
+    tensors.  ``forward`` is the solver's numpy form.
     """
 
-    def __init__(self, model, dtype=torch.float64):
-        self.dtype = dtype
+    def __init__(self, model):
+        f64 = lambda t: t.detach().to(torch.float64).numpy()
         self.scale = float(model.scale)
-        self.base_R = model.base_R.to(dtype)  # (5, 3, 3)
-        self.base_t = model.base_t.to(dtype)  # (5, 3)
-        self.K = model.axis_K[:, :2].to(dtype)  # (5, 2, 3, 3) abduction, flexion
-        self.K2 = model.axis_K2[:, :2].to(dtype)
-        axes = torch.stack([self.K[:, :, 2, 1], self.K[:, :, 0, 2], self.K[:, :, 1, 0]], -1)  # (5, 2, 3) unit
+        self.base_R = f64(model.base_R)  # (5, 3, 3)
+        self.base_t = f64(model.base_t)  # (5, 3)
+        self.K = f64(model.axis_K[:, :2])  # (5, 2, 3, 3) abduction, flexion
+        self.K2 = f64(model.axis_K2[:, :2])
+        axes = np.stack([self.K[:, :, 2, 1], self.K[:, :, 0, 2], self.K[:, :, 1, 0]], -1)  # (5, 2, 3) unit
         self.k_abd = (self.base_R @ axes[:, 0, :, None])[..., 0]  # abduction axis in the hand frame
         self.k_flex = axes[:, 1, :, None]  # (5, 3, 1) flexion axis in the frame after abduction
-        self.fixed = torch.stack([self.base_t, self.k_abd], dim=-1)  # (5, 3, 2) base point, abduction axis
-        self.tip_off = model.bone_offsets.sum(1).to(dtype)  # (5, 3): pip + dip + tip offsets
-        self.mcp_off = model.mcp_offsets.to(dtype)  # (5, 3)
-        self.local = torch.stack([self.tip_off, self.tip_off - self.mcp_off], dim=-1)  # (5, 3, 2)
-        self.eye = torch.eye(3, dtype=dtype)
+        self.fixed = np.stack([self.base_t, self.k_abd], axis=-1)  # (5, 3, 2) base point, abduction axis
+        self.tip_off = f64(model.bone_offsets.sum(1))  # (5, 3): pip + dip + tip offsets
+        self.mcp_off = f64(model.mcp_offsets)  # (5, 3)
+        self.local = np.stack([self.tip_off, self.tip_off - self.mcp_off], axis=-1)  # (5, 3, 2)
+        self.eye = np.eye(3)
         with torch.no_grad():
             centers, joints = model(torch.zeros(1, NUM_DOF, dtype=model.limits.dtype))
-        palm = centers[0, :16].to(dtype)
+        palm = f64(centers[0, :16])
         q = palm - palm.mean(0)
-        _, vecs = torch.linalg.eigh(q.T @ q)
+        _, vecs = np.linalg.eigh(q.T @ q)
         n = vecs[:, 0]
         self.normal = n if n[2] < 0 else -n  # the palm faces the camera (-z) at theta = 0
-        self.rest_joints = joints[0].to(dtype)  # (21, 3) open hand, hand frame = camera frame at theta = 0
+        self.rest_joints = f64(joints[0])  # (21, 3) open hand, hand frame = camera frame at theta = 0
         self.palm_centre = palm.mean(0)
         self.palm_radius = float(model.radii[:16].mean())
 
     def __call__(self, q: torch.Tensor):
-        tips, dirs, normal, _ = self.forward(euler_xyz_to_matrix(q[:, 3:6]), q[:, :3], q[:, 6:])
-        return tips, dirs, normal
+        R = euler_xyz_to_matrix(q[:, 3:6].to(torch.float64)).numpy()
+        q = q.detach().to(torch.float64).numpy()
+        tips, dirs, normal, _ = self.forward(R, q[:, :3], q[:, 6:])
+        return torch.from_numpy(tips), torch.from_numpy(dirs), torch.from_numpy(normal)
 
-    def forward(self, R: torch.Tensor, t: torch.Tensor, ang: torch.Tensor):
+    def forward(self, R: np.ndarray, t: np.ndarray, ang: np.ndarray):
         """Global rotation R (B, 3, 3), wrist translation t (B, 3), (abd, flex) x 5 ang (B, 10) ->
         tips (B, 5, 3), dirs (B, 5, 3), normal (B, 3), aux = (MCP base points (B, 5, 3), abduction and
         flexion axes (B, 5, 2, 3), world frame), which the Jacobian needs.
         """
         B = R.shape[0]
         a = ang.reshape(B, _NF, 2)
-        s, c = a.sin()[..., None, None], a.cos()[..., None, None]
+        s, c = np.sin(a)[..., None, None], np.cos(a)[..., None, None]
         Rf = self.eye + s * self.K + (1 - c) * self.K2  # (B, 5, 2, 3, 3) abduction, flexion
         # hand-frame vectors as columns: tip and finger axis (turn with both joints), flexion axis (turns
         # with the abduction only), then the constant base point and abduction axis
-        inner = torch.cat([Rf[:, :, 1] @ self.local, self.k_flex.expand(B, -1, -1, -1)], dim=-1)
-        hand = torch.cat([self.base_R @ (Rf[:, :, 0] @ inner), self.fixed.expand(B, -1, -1, -1)], dim=-1)
+        inner = np.concatenate([Rf[:, :, 1] @ self.local, np.broadcast_to(self.k_flex, (B, _NF, 3, 1))], axis=-1)
+        hand = np.concatenate([self.base_R @ (Rf[:, :, 0] @ inner), np.broadcast_to(self.fixed, (B, _NF, 3, 2))],
+                              axis=-1)
         world = R[:, None] @ hand  # (B, 5, 3, 5): one rotation for every vector
         base = self.scale * world[..., 3] + t[:, None]
         tips = self.scale * world[..., 0] + base
-        dirs = world[..., 1] / world[..., 1].norm(dim=-1, keepdim=True)
+        dirs = world[..., 1] / np.linalg.norm(world[..., 1], axis=-1, keepdims=True)
         normal = R @ self.normal
-        return tips, dirs, normal, (base, world[..., [4, 2]].transpose(-1, -2))
+        return tips, dirs, normal, (base, world[..., [4, 2]].swapaxes(-1, -2))
 
 
-def _matrix_to_euler_xyz(R: torch.Tensor) -> torch.Tensor:
+def _matrix_to_euler_xyz(R: np.ndarray) -> np.ndarray:
     """Inverse of ``euler_xyz_to_matrix``: R (B, 3, 3) = Rx(a) Ry(b) Rz(c) -> (B, 3)."""
-    b = torch.asin(R[:, 0, 2].clamp(-1, 1))
-    a = torch.atan2(-R[:, 1, 2], R[:, 2, 2])
-    c = torch.atan2(-R[:, 0, 1], R[:, 0, 0])
-    return torch.stack([a, b, c], dim=-1)
+    b = np.arcsin(np.clip(R[:, 0, 2], -1, 1))
+    a = np.arctan2(-R[:, 1, 2], R[:, 2, 2])
+    c = np.arctan2(-R[:, 0, 1], R[:, 0, 0])
+    return np.stack([a, b, c], axis=-1)
 
 
-def _kabsch(src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """Weighted rotation taking src to dst. src, dst (B, P, 3), w (B, P) -> R (B, 3, 3)."""
-    ws = w / w.sum(1, keepdim=True)
-    ms = (ws[..., None] * src).sum(1, keepdim=True)
-    md = (ws[..., None] * dst).sum(1, keepdim=True)
-    H = ((src - ms) * ws[..., None]).transpose(1, 2) @ (dst - md)
-    U, _, Vt = torch.linalg.svd(H)
-    d = torch.sign(torch.linalg.det(Vt.transpose(1, 2) @ U.transpose(1, 2)))
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    return Vt.transpose(1, 2) @ D @ U.transpose(1, 2)
+def _kabsch(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rotation taking src to dst (least squares). src, dst (B, P, 3) -> R (B, 3, 3)."""
+    H = (src - src.mean(1, keepdims=True)).swapaxes(1, 2) @ (dst - dst.mean(1, keepdims=True))
+    U, _, Vt = np.linalg.svd(H)
+    V, Ut = Vt.swapaxes(1, 2), U.swapaxes(1, 2)
+    D = np.ones((len(H), 3))
+    D[:, 2] = np.sign(np.linalg.det(V @ Ut))
+    return (V * D[:, None]) @ Ut
 
 
 def _palm_frame(points: np.ndarray):
@@ -205,62 +213,69 @@ def enumerate_assignments(tips: np.ndarray, centre: np.ndarray, cycle: list[int]
     return out
 
 
-def _skew(v: torch.Tensor) -> torch.Tensor:
+def _skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) with skew(v) @ w = v x w."""
-    x, y, z = v.unbind(-1)
-    o = torch.zeros_like(x)
-    return torch.stack([o, -z, y, z, o, -x, -y, x, o], dim=-1).reshape(*v.shape, 3)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    o = np.zeros_like(x)
+    return np.stack([o, -z, y, z, o, -x, -y, x, o], axis=-1).reshape(*v.shape, 3)
 
 
-def _exp_so3(w: torch.Tensor) -> torch.Tensor:
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis, broadcasting (np.cross spends ~20 us per call moving axes)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
     """Rotation vectors (B, 3) -> rotation matrices (B, 3, 3) (Rodrigues)."""
-    th = w.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    th = np.maximum(np.linalg.norm(w, axis=-1, keepdims=True), 1e-12)
     K = _skew(w / th)
     th = th[..., None]
-    return torch.eye(3, dtype=w.dtype) + th.sin() * K + (1 - th.cos()) * (K @ K)
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * (K @ K)
 
 
 class _Problem:
     """Batched Eq. 5 for B hypotheses; targets in model finger order: t_obs, d_obs (B, 5, 3), active (B, 5)
-    bool (finger detected and assigned), n_obs (3,) observed palm normal.
+    bool (finger detected and assigned), n_obs (3,) observed palm normal.  numpy float64 throughout.
 
     The pose is (R, t, ang): rotation matrix, wrist translation and the 10 free finger angles; steps
     rotate R about world axes (R <- exp(dw) R), so the rotation columns of the Jacobian are plain cross
     products and there is no Euler singularity.
     """
 
+    _ROWS_T = np.arange(15).reshape(_NF, 3, 1)  # tip rows of finger i, against its 2 columns
+    _COLS_F = 6 + np.arange(10).reshape(_NF, 1, 2)
+    _HALF = np.array([0.5] * 5 + [1.0])
+    _TWO = np.array([2.0] * 5 + [1.0])
+
     def __init__(self, kin: StraightFingerKinematics, t_obs, d_obs, active, n_obs, cfg: InitConfig):
         self.kin, self.cfg = kin, cfg
         B = t_obs.shape[0]
         self.t_obs, self.d_obs, self.n_obs = t_obs, d_obs, n_obs
-        self.a = active.to(t_obs.dtype)  # (B, 5)
+        a = active.astype(np.float64)  # (B, 5)
         self.skew_n_obs = _skew(n_obs)
-        dt = t_obs.dtype
-        self.rows_t = torch.arange(15).reshape(_NF, 3, 1)  # tip rows of finger i, against its 2 columns
-        self.cols_f = 6 + torch.arange(10).reshape(_NF, 1, 2)
-        self.J0 = torch.zeros(B, 43, 16, dtype=dt)
-        self.J0[:, :15, :3] = torch.eye(3, dtype=dt).repeat(_NF, 1)
-        self.w_prior_rows = math.sqrt(cfg.w_prior) * active.to(dt).repeat_interleave(2, dim=1)  # (B, 10)
-        self.J0[:, 33:, 6:] = torch.diag_embed(self.w_prior_rows)
-        self.eps = torch.tensor([cfg.irls_eps_mm ** 2] * 5 + [cfg.irls_eps_rad ** 2] * 6, dtype=dt)
-        c = torch.tensor([1.0] * 5 + [math.sqrt(cfg.w_dir)] * 5 + [math.sqrt(cfg.w_palm)], dtype=dt)
-        self.c = c * torch.cat([self.a, self.a, torch.ones(B, 1, dtype=dt)], 1)  # (B, 11) sqrt(weight) x active
-        self.w_e = torch.cat([self.a, cfg.w_dir * self.a, torch.full((B, 1), cfg.w_palm, dtype=dt)], 1)  # (B, 11)
+        self.J0 = np.zeros((B, 43, 16))
+        self.J0[:, :15, :3] = np.tile(np.eye(3), (_NF, 1))
+        self.w_prior_rows = math.sqrt(cfg.w_prior) * np.repeat(a, 2, axis=1)  # (B, 10)
+        self.J0[:, 33 + np.arange(10), 6 + np.arange(10)] = self.w_prior_rows
+        self.eps = np.array([cfg.irls_eps_mm ** 2] * 5 + [cfg.irls_eps_rad ** 2] * 6)
+        c = np.array([1.0] * 5 + [math.sqrt(cfg.w_dir)] * 5 + [math.sqrt(cfg.w_palm)])
+        ones = np.ones((B, 1))
+        self.c = c * np.concatenate([a, a, ones], 1)  # (B, 11) sqrt(weight) x active
+        self.w_e = np.concatenate([a, cfg.w_dir * a, cfg.w_palm * ones], 1)  # (B, 11)
 
     def evaluate(self, R, t, ang):
         """Pose (B, ...) -> (Eq. 5 (B,) mm, Eq. 5 + prior (B,), state for ``normal_equations``)."""
         tips, dirs, normal, aux = self.kin.forward(R, t, ang)
         rt, rd = tips - self.t_obs, dirs - self.d_obs
-        rn = torch.linalg.cross(normal, self.n_obs.expand_as(normal), dim=-1)
-        norms = torch.cat([rt, rd, rn[:, None]], 1).norm(dim=-1)  # (B, 11): tips, chords, sin(normal angle)
+        rn = _cross(normal, self.n_obs)
+        norms = np.linalg.norm(np.concatenate([rt, rd, rn[:, None]], 1), axis=-1)  # (B, 11): tips, chords, sin
         # tips stay mm; a chord c is the angle 2 asin(c / 2), a cross-product norm the angle asin(|x|)
-        terms = torch.cat([norms[:, :5], torch.asin((norms[:, 5:] * self._half).clamp(max=1.0)) * self._two], 1)
+        terms = np.concatenate([norms[:, :5], np.arcsin(np.minimum(norms[:, 5:] * self._HALF, 1.0)) * self._TWO], 1)
         e = (self.w_e * terms).sum(1)
-        total = e + (self.w_prior_rows * ang).pow(2).sum(1)
+        total = e + ((self.w_prior_rows * ang) ** 2).sum(1)
         return e, total, (R, t, ang, tips, dirs, normal, aux, rt, rd, rn, norms)
-
-    _half = torch.tensor([0.5] * 5 + [1.0], dtype=torch.float64)
-    _two = torch.tensor([2.0] * 5 + [1.0], dtype=torch.float64)
 
     def normal_equations(self, state):
         """IRLS-weighted Gauss-Newton system: (J^T J (B, 16, 16), J^T r (B, 16)).
@@ -270,25 +285,25 @@ class _Problem:
         """
         R, t, ang, tips, dirs, normal, (base, axes), rt, rd, rn, norms = state
         B = R.shape[0]
-        w = (norms.pow(2) + self.eps).pow(-0.25) * self.c  # (B, 11)
+        w = (norms ** 2 + self.eps) ** -0.25 * self.c  # (B, 11)
         w_t, w_d, w_n = w[:, :5], w[:, 5:10], w[:, 10:]
         # rotation columns: d(v)/d(dw) = -skew(v) for every rotated vector v
-        arms = torch.cat([tips - t[:, None], dirs], 1)  # (B, 10, 3)
+        arms = np.concatenate([tips - t[:, None], dirs], 1)  # (B, 10, 3)
         Jrot = -_skew(arms) * w[:, :10, None, None]
         Jrot_n = (self.skew_n_obs @ _skew(normal)) * w_n[..., None]  # d(n x n_obs) = skew(n_obs) skew(n) dw
         # finger columns: rotation about the abduction / flexion axis
-        lever = torch.stack([tips - base, dirs], 2)  # (B, 5, 2, 3)
-        Jf = torch.linalg.cross(axes[:, :, None], lever[:, :, :, None], dim=-1)  # (B, 5, [tip, dir], [abd, flex], 3)
-        Jf = Jf.permute(0, 1, 2, 4, 3) * torch.stack([w_t, w_d], 2)[..., None, None]  # (B, 5, 2, 3, 2)
-        J = self.J0.clone()
-        J[:, :15, :3] *= w_t.repeat_interleave(3, 1)[..., None]
+        lever = np.stack([tips - base, dirs], 2)  # (B, 5, 2, 3)
+        Jf = _cross(axes[:, :, None], lever[:, :, :, None])  # (B, 5, [tip, dir], [abd, flex], 3)
+        Jf = Jf.swapaxes(-1, -2) * np.stack([w_t, w_d], 2)[..., None, None]  # (B, 5, 2, 3, 2)
+        J = self.J0.copy()
+        J[:, :15, :3] *= np.repeat(w_t, 3, axis=1)[..., None]
         J[:, :30, 3:6] = Jrot.reshape(B, 30, 3)
         J[:, 30:33, 3:6] = Jrot_n
-        J[:, self.rows_t, self.cols_f] = Jf[:, :, 0]
-        J[:, 15 + self.rows_t, self.cols_f] = Jf[:, :, 1]
-        r = torch.cat([(rt * w_t[..., None]).reshape(B, 15), (rd * w_d[..., None]).reshape(B, 15), rn * w_n,
-                       self.w_prior_rows * ang], 1)
-        Jt = J.transpose(1, 2)
+        J[:, self._ROWS_T, self._COLS_F] = Jf[:, :, 0]
+        J[:, 15 + self._ROWS_T, self._COLS_F] = Jf[:, :, 1]
+        r = np.concatenate([(rt * w_t[..., None]).reshape(B, 15), (rd * w_d[..., None]).reshape(B, 15), rn * w_n,
+                            self.w_prior_rows * ang], 1)
+        Jt = J.swapaxes(1, 2)
         return Jt @ J, (Jt @ r[..., None])[..., 0]
 
 
@@ -312,7 +327,6 @@ def init_hypotheses(model, obs, fingers, config: InitConfig | None = None, assig
 def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points) -> InitHypotheses | None:
     fl = list(fingers)
     t0 = time.perf_counter()
-    dtype = torch.float64
     kin = _kinematics(model)
     if palm_points is None:
         palm_points = getattr(fingers, "palm_points", None)
@@ -329,30 +343,27 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points) -> In
         hyps = [(tuple(int(i) for i in a), facing) for a in assignments for facing in ("palm", "back")]
     B = len(hyps)
     f = len(fl)
-    A = torch.tensor([h[0] for h in hyps], dtype=torch.long)  # (B, f)
-    back = torch.tensor([h[1] == "back" for h in hyps])
-    t_obs = torch.zeros(B, _NF, 3, dtype=dtype)
-    d_obs = torch.zeros(B, _NF, 3, dtype=dtype)
-    active = torch.zeros(B, _NF, dtype=torch.bool)
-    rows = torch.arange(B)[:, None].expand(B, f)
-    t_obs[rows, A] = torch.as_tensor(tips, dtype=dtype).expand(B, f, 3)
-    d_obs[rows, A] = torch.as_tensor(dirs, dtype=dtype).expand(B, f, 3)
+    A = np.array([h[0] for h in hyps], dtype=np.int64)  # (B, f)
+    back = np.array([h[1] == "back" for h in hyps])
+    t_obs = np.zeros((B, _NF, 3))
+    d_obs = np.zeros((B, _NF, 3))
+    active = np.zeros((B, _NF), dtype=bool)
+    rows = np.arange(B)[:, None]
+    t_obs[rows, A] = tips
+    d_obs[rows, A] = dirs
     active[rows, A] = True
-    n_t = torch.as_tensor(n_obs, dtype=dtype)
-    c_t = torch.as_tensor(centre, dtype=dtype)
-    R, t = _rigid_start(kin, A, back, torch.as_tensor(tips, dtype=dtype), torch.as_tensor(dirs, dtype=dtype),
-                        c_t, n_t, cfg)
+    R, t = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg)
     t1 = time.perf_counter()
-    prob = _Problem(kin, t_obs, d_obs, active, n_t, cfg)
-    lo, hi = _free_limits(model, dtype)
-    ang = torch.zeros(B, 2 * _NF, dtype=dtype).clamp(lo, hi)
+    prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
+    lo, hi = _free_limits(model)
+    ang = np.clip(np.zeros((B, 2 * _NF)), lo, hi)
     R, t, ang, e = _levenberg_marquardt(prob, R, t, ang, lo, hi, cfg)
     t2 = time.perf_counter()
-    q = torch.cat([t, _matrix_to_euler_xyz(R), ang], 1)
-    theta = _full_theta(model, q, active, cfg)
-    order = torch.argsort(e)
-    return InitHypotheses(theta[order].float(), e[order].float(), [hyps[i][0] for i in order.tolist()],
-                          [hyps[i][1] for i in order.tolist()],
+    q = torch.from_numpy(np.concatenate([t, _matrix_to_euler_xyz(R), ang], 1))
+    theta = _full_theta(model, q, torch.from_numpy(active), cfg)
+    order = np.argsort(e, kind="stable").tolist()
+    return InitHypotheses(theta[order].float(), torch.from_numpy(e[order]).float(), [hyps[i][0] for i in order],
+                          [hyps[i][1] for i in order],
                           {"start": (t1 - t0) * 1e3, "solve": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3})
 
 
@@ -397,7 +408,7 @@ def _kinematics(model) -> StraightFingerKinematics:
         kin = StraightFingerKinematics(model)
         c, tips = kin.palm_centre, kin.rest_joints[[4, 8, 12, 16, 20]]
         # palm facing the camera, the fingers' image angles round the palm centre give the cyclic order
-        kin.cycle = torch.argsort(torch.atan2(tips[:, 1] - c[1], tips[:, 0] - c[0])).tolist()
+        kin.cycle = np.argsort(np.arctan2(tips[:, 1] - c[1], tips[:, 0] - c[0])).tolist()
         per_model[float(model.scale)] = kin
     return kin
 
@@ -415,33 +426,30 @@ def _palm_points(obs, fingers) -> np.ndarray:
     return np.stack([(u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z], axis=1)
 
 
-def _free_limits(model, dtype):
-    """(10,) lower and upper limits of the free finger angles."""
-    lim = model.limits.to(dtype)[_FREE[6:]]
+def _free_limits(model):
+    """(10,) lower and upper limits of the free finger angles (numpy float64)."""
+    lim = model.limits.detach().to(torch.float64).numpy()[_FREE[6:].numpy()]
     return lim[:, 0], lim[:, 1]
 
 
-def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tuple[torch.Tensor, torch.Tensor]:
+def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tuple[np.ndarray, np.ndarray]:
     """Global pose of the open hand that best overlays the assigned tips, finger anchors and palm.
 
     A (B, f) assignments, back (B,) bool, tips/dirs (f, 3), centre/n_obs (3,) -> R (B, 3, 3), t (B, 3).
     """
     B, f = A.shape
     s, L = kin.scale, cfg.finger_length_mm
-    q0 = torch.zeros(1, 16, dtype=tips.dtype)
-    mt, md, _ = kin(q0)  # rest tips / directions in the hand frame (translation 0)
+    mt, md, _, _ = kin.forward(np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 10)))  # rest, hand frame
     mt, md = mt[0], md[0]
     # the visible palm surface lies a sphere radius on the camera's side of the palm spheres' centres
-    side = torch.where(back, -1.0, 1.0).to(tips.dtype)[:, None]  # palm side or back side faces the camera
+    side = np.where(back, -1.0, 1.0)[:, None]  # palm side or back side faces the camera
     pc = s * kin.palm_centre + side * (s * kin.palm_radius) * kin.normal  # (B, 3)
     pn = pc + side * L * kin.normal
-    src = torch.cat([mt[A], mt[A] - L * md[A], pc[:, None], pn[:, None]], dim=1)  # (B, 2f + 2, 3)
-    dst = torch.cat([tips.expand(B, f, 3), (tips - L * dirs).expand(B, f, 3),
-                     centre.expand(B, 1, 3), (centre + L * n_obs).expand(B, 1, 3)], dim=1)
-    w = torch.ones(B, 2 * f + 2, dtype=tips.dtype)
-    R = _kabsch(src, dst, w)
-    ws = w / w.sum(1, keepdim=True)
-    t = (ws[..., None] * (dst - src @ R.transpose(1, 2))).sum(1)
+    src = np.concatenate([mt[A], mt[A] - L * md[A], pc[:, None], pn[:, None]], axis=1)  # (B, 2f + 2, 3)
+    dst = np.broadcast_to(np.concatenate([tips, tips - L * dirs, centre[None], (centre + L * n_obs)[None]]),
+                          src.shape)
+    R = _kabsch(src, dst)
+    t = (dst - src @ R.swapaxes(1, 2)).mean(1)
     return R, t
 
 
@@ -453,24 +461,26 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
     point; a rejected step is retried from the kept point with ten times the damping.
     """
     B = R.shape[0]
-    lam = torch.full((B, 1, 1), cfg.damping, dtype=R.dtype)
+    lam = np.full((B, 1), cfg.damping)
     e, best, state = prob.evaluate(R, t, ang)
     A, g = prob.normal_equations(state)
-    eye = 1e-6 * torch.eye(16, dtype=R.dtype)  # undetected fingers leave zero columns
+    diag_idx = np.arange(16)
     for _ in range(cfg.iters):
-        diag = torch.diag_embed(A.diagonal(dim1=1, dim2=2)) + eye
-        delta = -torch.linalg.solve(A + lam * diag, g[..., None])[..., 0]
+        M = A.copy()
+        # undetected fingers leave zero columns: the 1e-6 keeps the system regular
+        M[:, diag_idx, diag_idx] += lam * A[:, diag_idx, diag_idx] + 1e-6 * lam
+        delta = -np.linalg.solve(M, g[..., None])[..., 0]
         Rc = _exp_so3(delta[:, 3:6]) @ R
         tc = t + delta[:, :3]
-        ac = torch.maximum(torch.minimum(ang + delta[:, 6:], hi), lo)
+        ac = np.minimum(np.maximum(ang + delta[:, 6:], lo), hi)
         ce, ctot, cstate = prob.evaluate(Rc, tc, ac)
         Ac, gc = prob.normal_equations(cstate)
         ok = ctot < best
         ok1, ok2 = ok[:, None], ok[:, None, None]
-        R, t, ang = torch.where(ok2, Rc, R), torch.where(ok1, tc, t), torch.where(ok1, ac, ang)
-        best, e = torch.where(ok, ctot, best), torch.where(ok, ce, e)
-        A, g = torch.where(ok2, Ac, A), torch.where(ok1, gc, g)
-        lam = torch.where(ok2, lam * 0.3, lam * 10.0).clamp(1e-7, 1e7)
+        R, t, ang = np.where(ok2, Rc, R), np.where(ok1, tc, t), np.where(ok1, ac, ang)
+        best, e = np.where(ok, ctot, best), np.where(ok, ce, e)
+        A, g = np.where(ok2, Ac, A), np.where(ok1, gc, g)
+        lam = np.clip(np.where(ok1, lam * 0.3, lam * 10.0), 1e-7, 1e7)
     return R, t, ang, e
 
 
