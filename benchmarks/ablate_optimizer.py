@@ -6,7 +6,8 @@ against eager.  Each variant compiles its own graph (30-60 s each); medians over
 
 Variants: the shipped configuration (generations and steps as nested scans: the graph holds one
 generation's code); without inductor's C++ wrapper; with inductor's bounds check on every gathered
-element; eager; the subset ICP step for comparison.  ``--unrolled`` adds the 20 generations unrolled in
+element; eager; correspondences refreshed every 2 or 10 ICP steps instead of every step; the subset ICP
+step (with and without the refresh) for comparison.  ``--unrolled`` adds the 20 generations unrolled in
 the graph (a scan over the steps only): its compile did not finish in 8 minutes on this machine, which
 is why the generations are a scan too.
 """
@@ -28,6 +29,8 @@ def main(argv=None) -> int:
     p.add_argument("--markdown", default=None)
     p.add_argument("--unrolled", action="store_true",
                    help="also the 20 generations unrolled in one graph (its compile ran > 8 min here)")
+    p.add_argument("--only", nargs="*", default=None,
+                   help="run the shipped variant and those whose name contains one of these words")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     from torchhand import Camera, HandModel, OptimConfig, Optimizer, init_particles, observe
@@ -44,26 +47,32 @@ def main(argv=None) -> int:
     ot = ObservationTensors.from_observation(obs)
     init = init_particles(model, theta, 32, torch.Generator().manual_seed(0))
     shipped = (dict(icp_pso._OPTIONS), icp_pso._LOOP)
-    # (name, inductor options, loop, compiled, parameters per ICP step)
+    # (name, inductor options, loop, compiled, OptimConfig settings)
     variants = [
-        ("shipped: one compiled call per frame, C++ wrapper, no per-gather bounds check", shipped[0], "scan", True, 1),
-        ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True, 1),
-        ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True, 1),
-        ("eager", shipped[0], "python", False, 1),
-        ("for comparison: the subset ICP step, 3 parameters per step (configs/accurate.yaml)", shipped[0], "scan",
-         True, 3),
+        ("shipped: one compiled call per frame, C++ wrapper, no per-gather bounds check", shipped[0], "scan", True, {}),
+        ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True, {}),
+        ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True, {}),
+        ("eager", shipped[0], "python", False, {}),
+        ("correspondences refreshed every 2 ICP steps", shipped[0], "scan", True, {"refresh_every": 2}),
+        ("correspondences refreshed once per generation (every 10 steps)", shipped[0], "scan", True,
+         {"refresh_every": 10}),
+        ("the subset ICP step, 3 parameters per step", shipped[0], "scan", True, {"subset_size": 3}),
+        ("the subset step, correspondences refreshed every 2 steps", shipped[0], "scan", True,
+         {"subset_size": 3, "refresh_every": 2}),
     ]
+    if a.only:
+        variants = [variants[0]] + [v for v in variants[1:] if any(w in v[0] for w in a.only)]
     if a.unrolled:
         variants.insert(3, ("generations unrolled in the graph (scan over the steps only)", shipped[0], "scan-steps",
-                            True, 1))
+                            True, {}))
     rows = []
-    for name, options, loop, comp, subset in variants:
+    for name, options, loop, comp, settings in variants:
         icp_pso._OPTIONS.clear()
         icp_pso._OPTIONS.update(options)
         icp_pso._LOOP = loop
         icp_pso._COMPILED.clear()
         torch._dynamo.reset()
-        opt = Optimizer(model, OptimConfig(compile=comp, subset_size=subset))
+        opt = Optimizer(model, OptimConfig(compile=comp, **settings))
         t0 = time.perf_counter()
         first = opt(ot, init, torch.Generator().manual_seed(1))
         first_s = time.perf_counter() - t0

@@ -83,7 +83,8 @@ def test_gauss_newton_step_is_capped_and_clamped(model, frames):
 
 
 @pytest.mark.parametrize("method,extra", [("icp-pso-k4", {}), ("icp", {}), ("pso", {}),
-                                          ("icp-pso-k4", {"elitist": True}), ("icp-pso-k4", {"subset_size": 3})])
+                                          ("icp-pso-k4", {"elitist": True}), ("icp-pso-k4", {"subset_size": 3}),
+                                          ("icp-pso-k4", {"refresh_every": 5})])
 def test_optimizers_lower_cost_and_error(model, frames, method, extra):
     """Tiny budgets: every method and variant must reduce the cost and (on average) the joint error."""
     g = torch.Generator().manual_seed(0)
@@ -95,7 +96,12 @@ def test_optimizers_lower_cost_and_error(model, frames, method, extra):
         init = init_particles(model, start, 16, g)
         res = opt(obs, init, g)
         cost = Cost(model, obs)
+        true_best = cost(res.best[None]).total[0]
         assert res.best_cost <= cost(start[None]).total[0] + 1e-3
+        # exact with fresh correspondences; stale ones (refresh_every > 1) can only overestimate
+        assert res.best_cost >= true_best - 1e-3 * true_best
+        if extra.get("refresh_every", 1) == 1:
+            assert res.best_cost == pytest.approx(true_best.item(), rel=1e-3)
         assert torch.all(res.trace_cost[1:] <= res.trace_cost[:-1] + 1e-3)  # best cost never rises
         before.append(joint_error(model.joints(start[None]), truth))
         after.append(joint_error(model.joints(res.best[None]), truth))
@@ -112,20 +118,30 @@ def test_same_seed_same_result(model, frames):
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
 
 
-@pytest.mark.parametrize("method,subset", [("icp-pso", 1), ("icp", 1), ("pso", 1), ("icp-pso", 3)])
-def test_compiled_matches_eager(model, frames, method, subset):
+@pytest.mark.parametrize("method,extra", [("icp-pso", {}), ("icp", {}), ("pso", {}), ("icp-pso", {"subset_size": 3}),
+                                          ("icp-pso", {"refresh_every": 3})])
+def test_compiled_matches_eager(model, frames, method, extra):
     """torch.compile changes float rounding only: same seed, same pose to within a fraction of a mm.
-    Every method and the subset ICP step: each compiles to its own graph (ICP once failed to compile:
-    a scan body returned its velocity input unchanged; the subset step: linalg.solve in the scan)."""
+    Every method and variant compiles to its own graph (ICP once failed to compile: a scan body returned
+    its velocity input unchanged; the subset step: linalg.solve in the scan; the correspondence refresh
+    is a third nested scan)."""
     theta, obs = frames[2]
     start = perturb_to_level(model, theta, 15, 25, 1, torch.Generator().manual_seed(3))[0]
     init = init_particles(model, start, 8, torch.Generator().manual_seed(0))
-    cfg = dict(method=method, generations=2, particles=8, icp_steps=3, subset_size=subset)
+    cfg = dict(method=method, generations=2, particles=8, icp_steps=3, **extra)
     eager = Optimizer(model, OptimConfig(**cfg))(obs, init, torch.Generator().manual_seed(1))
     comp = Optimizer(model, OptimConfig(compile=True, **cfg))(obs, init, torch.Generator().manual_seed(1))
     d = joint_error(model.joints(eager.best[None]), model.joints(comp.best[None]))
     assert d.item() < 0.5
     assert comp.best_cost.item() == pytest.approx(eager.best_cost.item(), rel=1e-3)
+
+
+def test_refresh_must_divide_the_steps():
+    with pytest.raises(ValueError, match="refresh_every must divide"):
+        OptimConfig(icp_steps=10, refresh_every=3)
+    with pytest.raises(ValueError, match="refresh_every"):
+        OptimConfig(refresh_every=0)
+    OptimConfig(method="pso", icp_steps=10, refresh_every=3)  # PSO has no ICP steps
 
 
 @pytest.mark.parametrize("s", [1, 2, 3, 5])

@@ -40,16 +40,17 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
                      methods=METHODS, generations: int = 20, inits_per_level: int = 10, seed: int = 0,
                      particles: dict | None = None, compile: bool = False, progress: bool = True,
                      cost_config: CostConfig | None = None, wrist_cut_mm: float | None = 15.0,
-                     subset_size: int = 1, elitist: bool = False) -> dict:
+                     subset_size: int = 1, elitist: bool = False, refresh_every: int = 1) -> dict:
     """Run Table 1 on an MSRA-format subject. Returns {"results": {method: {level: summary}},
     "traces": {method: {"cost": (G,), "error_mm": (G,)}} (mean over level-1 runs, for Fig. 5), ...}.
 
     wrist_cut_mm: drop depth beyond a plane this far past the ground-truth wrist (what the tracker does
-    from its last pose, ``Tracker._wrist_cut``).  The paper's synthetic frames hold the hand alone; ours
+    from its last pose, ``wrist_cut_plane``).  The paper's synthetic frames hold the hand alone; ours
     also render a forearm behind a wristband, and depth bridging the band pulls the palm spheres toward
     the arm.  None keeps the forearm side in.  subset_size: parameters per ICP step (OptimConfig).
     elitist: the ICP-PSO methods keep each cluster's best out of the PSO move (``OptimConfig.elitist``; the
-    PSO and ICP baselines stay the paper's)."""
+    PSO and ICP baselines stay the paper's).  refresh_every: ICP steps per correspondence search
+    (``OptimConfig.refresh_every``)."""
     for m in methods:
         if m not in METHODS:
             raise ValueError(f"unknown method {m!r}; choose from {', '.join(METHODS)}")
@@ -60,7 +61,8 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
     sel = parse_frames(frames, len(sub))
     opts = {m: Optimizer(model, OptimConfig.named(m, generations=generations, compile=compile, subset_size=subset_size,
                                                   particles=(particles or {}).get(m),
-                                                  elitist=elitist and m.startswith("icp-pso")),
+                                                  elitist=elitist and m.startswith("icp-pso"),
+                                                  refresh_every=refresh_every),
                          cost_config) for m in methods}
     errors = {m: {lv: [] for lv in LEVEL_NAMES} for m in methods}
     traces = {m: {"cost": [], "error_mm": []} for m in methods}
@@ -94,7 +96,7 @@ def run_single_frame(data_dir, subject: str | None = "Subject1", frames: str | N
     return {
         "subject": sub.name, "frames": [sel.start, sel.stop, sel.step], "generations": generations,
         "inits_per_level": inits_per_level, "seed": seed, "wrist_cut_mm": wrist_cut_mm, "subset_size": subset_size,
-        "elitist": elitist,
+        "elitist": elitist, "refresh_every": refresh_every,
         "results": results,
         "particles": {m: opts[m].config.num_particles for m in methods},
         "traces": {m: {k: np.mean(v, 0).tolist() for k, v in t.items()} for m, t in traces.items()},

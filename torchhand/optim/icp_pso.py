@@ -37,6 +37,10 @@ class OptimConfig:
     Gauss-Newton system on a random subset).  max_step_mm / max_step_rad cap one ICP step.
     elitist: not in the paper: each cluster's best particle skips the PSO move and restarts the next
     generation's ICP steps from its best pose (measured in the README, Table 1).
+    refresh_every: the point-to-sphere correspondences are found anew every this many ICP steps (1 = every
+    step, as ICP is usually written; must divide icp_steps).  Between refreshes the steps use the
+    correspondences of the group's first step: the nearest-sphere table, the step's largest part, is
+    built once per group.  Measured in benchmarks/README.md (speed) and the README (accuracy).
     """
 
     method: str = "icp-pso"
@@ -51,6 +55,7 @@ class OptimConfig:
     c1: float = C1
     c2: float = C2
     elitist: bool = False
+    refresh_every: int = 1
     compile: bool = False
 
     def __post_init__(self):
@@ -58,6 +63,8 @@ class OptimConfig:
             raise ValueError(f"method must be one of {sorted(DEFAULT_PARTICLES)}, got {self.method!r}")
         if self.particles is not None and self.particles < 1:
             raise ValueError("particles must be >= 1")
+        if self.refresh_every < 1 or (self.icp_steps % self.refresh_every and self.method != "pso"):
+            raise ValueError(f"refresh_every must divide icp_steps ({self.icp_steps}), got {self.refresh_every}")
 
     @property
     def num_particles(self) -> int:
@@ -80,8 +87,9 @@ class OptimConfig:
 
 
 class OptimResult(NamedTuple):
-    """best: (26,) pose; best_cost: () ; trace_cost: (G,) best cost after each generation;
-    trace_pose: (G, 26) best pose after each generation; particles: (N, 26) final positions."""
+    """best: (26,) pose; best_cost: () its cost (an upper bound of it with ``refresh_every`` > 1: a personal
+    best found in an ICP step was scored on stale correspondences); trace_cost: (G,) best cost after each
+    generation; trace_pose: (G, 26) best pose after each generation; particles: (N, 26) final positions."""
 
     best: torch.Tensor
     best_cost: torch.Tensor
@@ -137,13 +145,16 @@ def _make_steps(scale: float, cfg: OptimConfig):
         centers_t, _ = fk_channels(t.detach(), const.fk, scale)
         return nearest_sphere_t(fr.points_t, centers_t, const.radii)
 
-    def icp_step(x, pbest_x, pbest_e, param, fr: _Frame, const: _Constants):
+    def icp_step(x, pbest_x, pbest_e, param, fr: _Frame, const: _Constants, idx=None):
+        """idx (S, N): correspondences to use (default: found at x).  With stale ones e_in is an upper
+        bound of the energy at x (the nearest sphere minimises each point's residual)."""
         if subset == 1:
-            fn = lambda t: energy_terms(t, fr, const)[0]
+            fn = lambda t: energy_terms(t, fr, const, idx)[0]
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
         else:
             x_new, e_in = gauss_newton_subset_step_t(
-                lambda t, idx: energy_terms(t, fr, const, idx)[0], lambda t: nearest(t, fr, const), x, param,
+                lambda t, i: energy_terms(t, fr, const, i)[0],
+                (lambda t: nearest(t, fr, const)) if idx is None else (lambda t: idx), x, param,
                 const.max_step, const.lower, const.upper)
         better = e_in < pbest_e
         return x_new, torch.where(better, x, pbest_x), torch.where(better, e_in, pbest_e)
@@ -168,7 +179,7 @@ def _make_steps(scale: float, cfg: OptimConfig):
         best_e, best = pbest_e.min(0, keepdim=True)
         return x, v, pbest_x, pbest_e, best_e[0], pbest_x.index_select(1, best)[:, 0]
 
-    return icp_step, finish
+    return icp_step, finish, nearest
 
 
 def _make_frame(scale: float, cfg: OptimConfig, loop: str):
@@ -180,12 +191,15 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
     ``torch._higher_order_ops.scan``, nested in a scan over the generations: one compiled call per frame,
     each unit compiled once), "scan-steps" (scan over the steps only, Python loop over generations).
     """
-    icp_step, finish = _make_steps(scale, cfg)
-    m = cfg.steps
+    icp_step, finish, nearest = _make_steps(scale, cfg)
+    m, c = cfg.steps, cfg.refresh_every
 
     def steps_python(x, pbest_x, pbest_e, params_g, fr, const):
+        idx = None
         for si in range(m):
-            x, pbest_x, pbest_e = icp_step(x, pbest_x, pbest_e, params_g[si], fr, const)
+            if c > 1 and si % c == 0:
+                idx = nearest(x, fr, const)
+            x, pbest_x, pbest_e = icp_step(x, pbest_x, pbest_e, params_g[si], fr, const, idx)
         return x, pbest_x, pbest_e
 
     def steps_scan(x, pbest_x, pbest_e, params_g, fr, const):
@@ -193,10 +207,22 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
             return x, pbest_x, pbest_e
         from torch._higher_order_ops import scan
 
-        def body(carry, param):
-            out = icp_step(*carry, param, fr, const)
+        def steps_on(idx):  # a scan body: one ICP step, on fixed correspondences unless idx is None
+            def body(carry, param):
+                out = icp_step(*carry, param, fr, const, idx)
+                return out, out[2].clone()
+            return body
+
+        if c == 1:
+            (x, pbest_x, pbest_e), _ = scan(steps_on(None), (x, pbest_x, pbest_e), params_g[:m])
+            return x, pbest_x, pbest_e
+
+        def group(carry, params_c):  # c steps on the correspondences of the first
+            out, _ = scan(steps_on(nearest(carry[0], fr, const)), carry, params_c)
             return out, out[2].clone()
-        (x, pbest_x, pbest_e), _ = scan(body, (x, pbest_x, pbest_e), params_g[:m])
+
+        groups = params_g[:m].reshape(m // c, c, *params_g.shape[1:])
+        (x, pbest_x, pbest_e), _ = scan(group, (x, pbest_x, pbest_e), groups)
         return x, pbest_x, pbest_e
 
     steps = steps_python if loop == "python" else steps_scan
