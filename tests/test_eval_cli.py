@@ -80,6 +80,22 @@ def test_eval_msra14_json(synth_dir, tmp_path, tiny_config):
     assert r["mean_error_mm"] == pytest.approx(np.mean(r["per_frame_error_mm"]))
 
 
+def test_eval_msra14_seeds_average_runs(synth_dir, tmp_path, tiny_config, capsys):
+    """--seeds runs once per seed: per-seed means, their average, the per-frame average of the runs."""
+    out = tmp_path / "seeds.json"
+    rc = main(["eval", "msra14", str(synth_dir), "--config", str(tiny_config), "--seeds", "3,4", "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["seeds"] == [3, 4] and len(r["runs"]) == 2
+    assert [x["mean_error_mm"] for x in r["runs"]] == r["seed_mean_error_mm"]
+    assert r["mean_error_mm"] == pytest.approx(np.mean(r["seed_mean_error_mm"]))
+    per_run = np.array([x["per_frame_error_mm"] for x in r["runs"]])
+    assert np.allclose(r["per_frame_error_mm"], per_run.mean(0))
+    assert r["seed_sd_mm"] == pytest.approx(np.std(r["seed_mean_error_mm"], ddof=1))
+    assert main(["eval", "msra14", str(synth_dir), "--config", str(tiny_config), "--seeds", "1,x"]) == 2
+    assert "comma-separated integers" in capsys.readouterr().err
+
+
 def test_track_real_sr305_frames(tmp_path, tiny_config):
     """Real sensor frames (Intel SR305, 640x480, 0.125 mm units): no crash, one line per frame."""
     from pathlib import Path

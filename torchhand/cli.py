@@ -23,6 +23,13 @@ def _threads(n):
         torch.set_num_threads(n)
 
 
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"expected comma-separated integers, got {text!r}") from None
+
+
 def cmd_demo(a) -> int:
     """Render a short clip of the paper's subject-1 motion with the LibHand mesh, track it, report."""
     from .eval.tracking import run_tracking
@@ -92,7 +99,8 @@ def cmd_eval_single(a) -> int:
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
     cut = None if a.wrist_cut_mm < 0 else a.wrist_cut_mm
     r = run_single_frame(a.data_dir, a.subject, a.frames, methods, a.generations, a.inits, a.seed, compile=a.compile,
-                         wrist_cut_mm=cut, subset_size=a.subset_size, elitist=a.elitist)
+                         wrist_cut_mm=cut, subset_size=a.subset_size, elitist=a.elitist,
+                         refresh_every=a.refresh_every)
     table = markdown_table(r)
     print(table)
     if a.plots:
@@ -114,8 +122,16 @@ def cmd_eval_msra14(a) -> int:
     from .viz.plots import plot_errors
 
     _threads(a.threads)
-    r = run_tracking(a.data_dir, a.subject, a.scale, a.method, a.finger_init, a.frames, config=_tracker_config(a))
     star = "*" if a.finger_init else ""
+    if a.seeds:
+        from .eval.tracking import run_tracking_seeds
+
+        r = run_tracking_seeds(a.data_dir, _int_list(a.seeds), a.subject, a.scale, a.method, a.finger_init, a.frames,
+                               config=_tracker_config(a))
+        print(f"{r['subject']} {a.method}{star}, seeds {r['seeds']}: mean error per seed "
+              + ", ".join(f"{e:.2f}" for e in r["seed_mean_error_mm"]) + f" mm (sd {r['seed_sd_mm']:.2f})")
+    else:
+        r = run_tracking(a.data_dir, a.subject, a.scale, a.method, a.finger_init, a.frames, config=_tracker_config(a))
     print(f"{r['subject']} {a.method}{star}: mean error {r['mean_error_mm']:.2f} mm, success {100 * r['success_rate']:.1f}%,"
           f" {r['fps']:.1f} FPS")
     if a.plot:
@@ -262,6 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
     sf.add_argument("--subset-size", type=int, default=1, help="parameters per ICP step (1 = the paper's)")
     sf.add_argument("--elitist", action="store_true",
                     help="ICP-PSO keeps each cluster's best out of the PSO move (not in the paper)")
+    sf.add_argument("--refresh-every", type=int, default=1,
+                    help="ICP steps per point-to-sphere correspondence search (1 = every step)")
     sf.add_argument("--threads", type=int, default=None)
     sf.set_defaults(func=cmd_eval_single)
     tr = es.add_parser("msra14", help="Table 2 / Fig. 7 tracking on an MSRA-format subject")
@@ -271,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--method", choices=["icp-pso", "icp", "pso", "forth"], default="icp-pso")
     _add_bool(tr, "finger-init", True, "finger-based initialization (the * rows)")
     tr.add_argument("--frames", default=None)
+    tr.add_argument("--seeds", default=None,
+                    help="comma-separated tracker seeds: run once per seed and average (tracking is chaotic)")
     tr.add_argument("--json", default=None)
     tr.add_argument("--plot", default=None)
     tr.add_argument("--config", default=None)

@@ -76,3 +76,31 @@ def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None
         "fps": float(1.0 / np.median(times)), "per_frame_error_mm": errors, "status": statuses,
         "num_threads": torch.get_num_threads(),
     }
+
+
+def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale: float | None = None,
+                       method: str = "icp-pso", finger_init: bool = True, frames: str | None = None,
+                       config: TrackerConfig | None = None, progress: bool = True) -> dict:
+    """``run_tracking`` once per tracker seed (the seed drives the particles and the point sampling).
+
+    A tracker is chaotic: one lost frame changes every later one, so two seeds of the same configuration
+    differ by several mm over 200 frames (README, Table 2).  Comparing configurations needs several seeds.
+    Returns the same keys as ``run_tracking`` with the error averaged over seeds (per frame and overall)
+    plus ``seeds``, ``seed_mean_error_mm`` (one mean per seed), ``seed_sd_mm`` and ``runs``.
+    """
+    seeds = [int(x) for x in seeds]
+    if not seeds:
+        raise ValueError("give at least one seed")
+    base = config or TrackerConfig()
+    runs = [run_tracking(data_dir, subject, scale, method, finger_init, frames, replace(base, seed=sd), progress)
+            for sd in seeds]
+    per_frame = np.mean([r["per_frame_error_mm"] for r in runs], axis=0)
+    means = [r["mean_error_mm"] for r in runs]
+    out = {k: v for k, v in runs[0].items() if k not in ("per_frame_error_mm", "status")}
+    out.update({
+        "mean_error_mm": float(np.mean(means)), "success_rate": float(np.mean([r["success_rate"] for r in runs])),
+        "fps": float(np.median([r["fps"] for r in runs])), "per_frame_error_mm": per_frame.tolist(),
+        "seeds": seeds, "seed_mean_error_mm": means,
+        "seed_sd_mm": float(np.std(means, ddof=1)) if len(means) > 1 else float("nan"), "runs": runs,
+    })
+    return out
