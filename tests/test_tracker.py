@@ -43,6 +43,31 @@ def test_tracks_a_clip_and_recovers_from_blank_and_noise(model, clip):
     assert min(after) < 15.0
 
 
+def test_pipelined_track_is_ordered_deterministic_and_tracks(model, clip):
+    """Tracker.track(pipelined=True): one result per frame in input order (a blank frame stays 'empty'
+    at its place), the same poses on a second run (frame t+1 is prepared from the state after t-1, not
+    from whatever the worker has finished), tracking as good as step's on this clip, torch's thread
+    count restored afterwards."""
+    poses, frames = clip
+    seq = frames[:4] + [np.zeros((240, 320), np.float32)] + frames[4:6]
+    truth = model.joints(torch.cat([poses[:4], poses[3:4], poses[4:6]]))
+    threads = torch.get_num_threads()
+    runs = []
+    for _ in range(2):
+        tracker = Tracker(TrackerConfig(**SMALL))
+        tracker.reset(poses[0])
+        runs.append(list(tracker.track(seq, pipelined=True)))
+    assert torch.get_num_threads() == threads
+    a, b = runs
+    assert [r.status for r in a] == [r.status for r in b]
+    assert all(torch.equal(x.pose, y.pose) for x, y in zip(a, b))
+    assert a[4].status == "empty" and all(r.status in ("tracking", "reinitialized") for r in a[:4] + a[5:])
+    errs = [float(joint_error(r.joints[None], gt[None])[0]) for r, gt in zip(a, truth)]
+    # this budget with step(): <= 19 mm measured on the clip (test above); the first frames stay close
+    assert np.mean(errs[:4]) < 15.0
+    assert tracker.pose is not None and torch.equal(tracker.pose, a[-1].pose)
+
+
 @pytest.mark.parametrize("frame", [
     np.full((240, 320), np.nan, np.float32),
     np.zeros((120, 160), np.float32),

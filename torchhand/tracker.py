@@ -3,6 +3,7 @@
     tracker = Tracker(TrackerConfig())               # the paper's settings
     tracker.reset(pose)                              # or let finger detection initialise
     result = tracker.step(depth)                     # FrameResult: pose, joints, cost, status, timings
+    for result in tracker.track(frames, pipelined=True): ...   # next frame prepared during the optimizer
 
 A frame without a hand, or garbage (NaN, all zeros, wrong size), never raises from ``step``: the
 result says ``empty`` (no hand) or ``lost`` (a hand the tracker cannot explain), the last pose is kept,
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -106,6 +108,17 @@ class FrameResult:
                 "terms": self.terms, "timings_ms": {k: round(v, 3) for k, v in self.timings_ms.items()}}
 
 
+class _Prepared(NamedTuple):
+    """A frame ready for the optimizer: observation, detected fingers, finger-based seeds (M, 26) or None,
+    stage timings so far (ms), and its start time (perf_counter)."""
+
+    obs: Observation
+    fingers: list
+    seeds: torch.Tensor | None
+    timings: dict
+    t0: float
+
+
 class Tracker:
     """Model-based hand tracker (paper Sec. 3-4)."""
 
@@ -136,12 +149,6 @@ class Tracker:
         self.lost = pose is None
         self.generator = torch.Generator().manual_seed(self.config.seed)
 
-    def _wrist_cut(self):
-        """Plane across the forearm side of the last pose's wrist: (normal, point) in the camera frame."""
-        if self.pose is None or self.config.wrist_cut_mm is None:
-            return None
-        return wrist_cut_plane(self.model, self.pose, self.config.wrist_cut_mm)
-
     def _keep(self, status: str, timings: dict, obs=None, fingers=()) -> FrameResult:
         pose = self.pose if self.pose is not None else torch.full((26,), float("nan"))
         joints = self.model.joints(pose[None])[0] if self.pose is not None else torch.full((21, 3), float("nan"))
@@ -149,40 +156,87 @@ class Tracker:
 
     def step(self, depth, camera: Camera | None = None) -> FrameResult:
         """Track one frame. depth: (H, W) mm (numpy or torch). Returns a FrameResult."""
+        return self._optimize(self._prepare(depth, camera, self.pose, self.lost, self.generator))
+
+    def track(self, frames, camera: Camera | None = None, pipelined: bool = False):
+        """Track an iterable of depth frames; yields one FrameResult per frame, in order.
+
+        pipelined: prepare frame t+1 (preprocessing, finger detection, initialization) on the calling
+        thread while frame t's optimizer runs on a worker thread (the compiled optimizer releases the
+        GIL), with torch on one intra-op thread so the two stages share the two cores without
+        oversubscribing them.  Two things differ from ``step``: frame t+1's forearm cut comes from the
+        pose of frame t-1 (the latest known when it is prepared), and the point sampling draws from its
+        own generator (seed + 1), so the poses are as good but not identical.  Measured in
+        benchmarks/README.md.
+        """
+        if not pipelined:
+            for depth in frames:
+                yield self.step(depth, camera)
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        sampling = torch.Generator().manual_seed(self.config.seed + 1)
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with ThreadPoolExecutor(1) as pool:
+                running = None
+                pose, lost = self.pose, self.lost
+                for depth in frames:
+                    prep = self._prepare(depth, camera, pose, lost, sampling)
+                    if running is not None:
+                        yield running.result()
+                    pose, lost = self.pose, self.lost  # after frame t-1: what frame t+1 is prepared with
+                    running = pool.submit(self._optimize, prep)
+                if running is not None:
+                    yield running.result()
+        finally:
+            torch.set_num_threads(threads)
+
+    def _prepare(self, depth, camera, pose, lost: bool, generator: torch.Generator) -> "_Prepared":
+        """Everything before the optimizer: observation (cut from ``pose``), fingers and their seeds."""
         cfg = self.config
         camera = camera or self.camera
         t0 = time.perf_counter()
         timings = {}
+        # the forearm side of the last pose's wrist
+        cut = None if pose is None or cfg.wrist_cut_mm is None else wrist_cut_plane(self.model, pose, cfg.wrist_cut_mm)
         try:
-            obs = observe(depth, camera, cfg.observation, self.generator, self._wrist_cut())
+            obs = observe(depth, camera, cfg.observation, generator, cut)
         except DepthInputError as e:
             obs = Observation.empty_frame(camera, f"unusable frame: {e}")
         t1 = time.perf_counter()
         timings["preprocess"] = (t1 - t0) * 1e3
         if obs.empty:
-            self.lost = True
-            self.previous = None
-            return self._keep("empty", timings, obs)
-
+            return _Prepared(obs, [], None, timings, t0)
         fingers, seeds = [], None
-        if cfg.finger_init or self.pose is None:
+        if cfg.finger_init or pose is None:
             fingers = detect_fingers(obs, cfg.fingers)
         t2 = time.perf_counter()
         timings["detect"] = (t2 - t1) * 1e3
         trusted = sum(f.confidence >= cfg.trust_min_confidence for f in fingers) >= cfg.trust_min_fingers
-        if len(fingers) > 0 and (trusted or self.pose is None or self.lost):
+        if len(fingers) > 0 and (trusted or pose is None or lost):
             # a hand has five fingers: keep the five most confident detections
             best5 = sorted(fingers, key=lambda f: -f.confidence)[:5]
-            hyp = init_hypotheses(self.model, obs, best5, cfg.init)
+            hyp = init_hypotheses(self.model, obs, best5, cfg.init, palm_points=getattr(fingers, "palm_points", None))
             if hyp is not None:
                 seeds = hyp.thetas[: cfg.max_init_hypotheses]
-        t3 = time.perf_counter()
-        timings["init"] = (t3 - t2) * 1e3
+        timings["init"] = (time.perf_counter() - t2) * 1e3
+        return _Prepared(obs, fingers, seeds, timings, t0)
 
+    def _optimize(self, prep: "_Prepared") -> FrameResult:
+        """The optimizer on a prepared frame, from the tracker's current pose; updates the tracker."""
+        cfg = self.config
+        obs, fingers, seeds, timings = prep.obs, prep.fingers, prep.seeds, dict(prep.timings)
+        t3 = time.perf_counter()
+        if obs.empty:
+            self.lost = True
+            self.previous = None
+            return self._keep("empty", timings, obs)
         start = self.pose
         if start is None:
             if seeds is None:
-                timings["total"] = (time.perf_counter() - t0) * 1e3
+                timings["total"] = (time.perf_counter() - prep.t0) * 1e3
                 return self._keep("lost", timings, obs, fingers)
             start = seeds[0]
         # a lost tracker leans on detection: half the particles from it instead of a quarter
@@ -217,7 +271,7 @@ class Tracker:
             self.pose = pose
         joints = self.model.joints(pose[None])[0]
         timings["rest"] = (time.perf_counter() - t4) * 1e3
-        timings["total"] = (time.perf_counter() - t0) * 1e3
+        timings["total"] = (time.perf_counter() - prep.t0) * 1e3
         return FrameResult(pose, joints, terms["total"], terms, status, timings, list(fingers), obs)
 
     def optimizer_cost_terms(self, ot: ObservationTensors, pose: torch.Tensor) -> dict:
