@@ -2,7 +2,8 @@
 
 Prints (medians over frames after warm-up): end-to-end FPS and the per-stage table next to the paper's
 2 / 2 / 1 / 35 ms; eager vs torch.compile (optimizer and end to end) with the one-time compile cost;
-1 vs 2 threads; a particles x points scaling table with fitted growth exponents; peak resident memory
+1 vs 2 threads; wall-clock FPS of sequential vs pipelined tracking with the correspondences searched every
+ICP step or once per generation (paper and fast presets); a particles x points scaling table with fitted growth exponents; peak resident memory
 over a long run; PSO (128) and ICP (40) at their equal-time budgets; and the accuracy check (mean
 6-joint error eager vs compiled).  Writes JSON and a markdown table.
 
@@ -55,10 +56,30 @@ def _track(cfg, depths, joints, poses, cycles: int = 1, rss: bool = False):
             if first is None:
                 first = time.perf_counter() - t0
             stages.append(r.timings_ms)
-            errors.append(float(joint_error(r.joints[None], torch.as_tensor(joints[i], dtype=torch.float32)[None])[0]))
+            errors.append(float(joint_error(r.joints[None], torch.tensor(joints[i], dtype=torch.float32)[None])[0]))
             if rss:
                 rss_mb.append(psutil.Process().memory_info().rss / 2**20)
     return stages, errors, first, rss_mb
+
+
+def _throughput(cfg, depths, joints, poses, pipelined: bool, repeats: int = 3):
+    """Wall-clock FPS over the whole clip (median of ``repeats`` passes after a warm-up pass) and the mean
+    6-joint error of the last pass: the measure that counts for ``Tracker.track(pipelined=True)``, whose
+    per-stage timings overlap."""
+    from torchhand import Camera, Tracker
+    from torchhand.eval.metrics import joint_error
+
+    tracker, cam = Tracker(cfg), Camera.msra()
+    fps = []
+    for rep in range(repeats + 1):
+        tracker.reset(poses[0])
+        t0 = time.perf_counter()
+        results = list(tracker.track(depths, cam, pipelined=pipelined))
+        if rep:
+            fps.append(len(depths) / (time.perf_counter() - t0))
+    truth = torch.tensor(np.asarray(joints[: len(depths)]), dtype=torch.float32)
+    err = joint_error(torch.stack([r.joints for r in results]), truth)
+    return float(np.median(fps)), float(err.mean())
 
 
 def _stage_medians(stages, skip: int = 1):
@@ -137,6 +158,20 @@ def main(argv=None) -> int:
         out["fps_by_threads"][n] = 1e3 / _stage_medians(st)["total"]
     torch.set_num_threads(a.threads)
 
+    # end to end, wall clock: sequential steps against the pipelined loop, with the paper's correspondence
+    # search every ICP step and once per generation (OptimConfig.refresh_every)
+    # (and configs/fast.yaml: 24 particles x 10 generations)
+    out["variants"] = {}
+    fast = replace(TrackerConfig.load("fast.yaml"), scale=1.1)
+    fast = replace(fast, optim=replace(fast.optim, compile=run_cfg.optim.compile))
+    for name, vbase in (("paper", run_cfg), ("fast.yaml", fast)):
+        for refresh in (1, 10):
+            vcfg = replace(vbase, optim=replace(vbase.optim, refresh_every=refresh))
+            for pipelined in (False, True):
+                fps, err = _throughput(vcfg, depths, joints, poses, pipelined, repeats=1 if a.quick else 3)
+                out["variants"][f"{name}, refresh_every={refresh}, {'pipelined' if pipelined else 'step'}"] = {
+                    "fps": fps, "error_mm": err}
+
     # optimizer-only costs on one observation: the scaling grid and the paper's equal-time baselines.
     # Full mode: compiled (the product's path; one static graph per shape, compile time excluded) at the
     # full 20 generations.  Quick mode: eager, 2 generations scaled to 20 (a smoke run of the table).
@@ -204,6 +239,13 @@ def _markdown(o: dict) -> str:
           f"mean 6-joint error: eager {o['error_eager_mm']:.2f} mm, compiled {o.get('error_compiled_mm', float('nan')):.2f} mm "
           f"(|delta| {o.get('accuracy_delta_mm', 0):.2f} mm, limit 0.5)",
           "FPS by threads: " + ", ".join(f"{k}: {v:.2f}" for k, v in o["fps_by_threads"].items()), ""]
+    if o.get("variants"):
+        L += ["end to end, wall clock over the clip (median of passes; `step`: Tracker.step per frame, "
+              "`pipelined`: Tracker.track(pipelined=True), the next frame prepared while the optimizer runs; "
+              "the error is one pass, and tracking is chaotic: see benchmarks/README.md):", "",
+              "| variant | FPS | mean 6-joint error (mm) |", "|---|---|---|"]
+        L += [f"| {k} | {v['fps']:.2f} | {v['error_mm']:.2f} |" for k, v in o["variants"].items()]
+        L.append("")
     L += [f"optimizer ms per frame ({o['scaling_mode']}, 20 generations, m = 10, k = 4), particles x sampled points:", "",
           "| particles \\ points | 128 | 256 | 512 | 1024 |", "|---|---|---|---|---|"]
     for n in (8, 16, 32, 64, 128):
