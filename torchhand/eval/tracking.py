@@ -96,7 +96,7 @@ def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale:
             for sd in seeds]
     per_frame = np.mean([r["per_frame_error_mm"] for r in runs], axis=0)
     means = [r["mean_error_mm"] for r in runs]
-    out = {k: v for k, v in runs[0].items() if k not in ("per_frame_error_mm", "status")}
+    out = {k: v for k, v in runs[0].items() if k not in ("per_frame_error_mm", "status", "ci95_mm")}
     out.update({
         "mean_error_mm": float(np.mean(means)), "success_rate": float(np.mean([r["success_rate"] for r in runs])),
         "fps": float(np.median([r["fps"] for r in runs])), "per_frame_error_mm": per_frame.tolist(),
