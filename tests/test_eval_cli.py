@@ -133,7 +133,8 @@ def test_synth_sphere_renderer_puts_points_on_the_model(tmp_path):
     for kind in ("s", "m"):
         obs = observe(open_subject(tmp_path / kind, "Subject1").depth(0), Camera.msra(),
                       generator=torch.Generator().manual_seed(0), cut=wrist_cut_plane(model, theta[0], 15))
-        p = Cost(model, obs).residual_terms(theta)[0] / Cost(model, obs).sqrt_w[0]
+        cost = Cost(model, obs)
+        p = cost.residual_terms(theta)[0] / cost.sqrt_w[0]
         rms[kind] = float(p.pow(2).mean().sqrt())
     assert rms["s"] < 1.0 and rms["m"] > 2 * rms["s"], rms
 

@@ -133,6 +133,8 @@ class StraightFingerKinematics:
         self.rest_joints = f64(joints[0])  # (21, 3) open hand, hand frame = camera frame at theta = 0
         self.palm_centre = palm.mean(0)
         self.palm_radius = float(model.radii[:16].mean())
+        rest = self.forward(np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 2 * _NF)))
+        self.rest_tips, self.rest_dirs = rest[0][0], rest[1][0]  # (5, 3) each, open hand, hand frame
 
     def __call__(self, q: torch.Tensor):
         R = euler_xyz_to_matrix(q[:, 3:6].to(torch.float64)).numpy()
@@ -250,7 +252,7 @@ class _Problem:
     _TWO = np.array([2.0] * 5 + [1.0])
 
     def __init__(self, kin: StraightFingerKinematics, t_obs, d_obs, active, n_obs, cfg: InitConfig):
-        self.kin, self.cfg = kin, cfg
+        self.kin = kin
         B = t_obs.shape[0]
         self.t_obs, self.d_obs, self.n_obs = t_obs, d_obs, n_obs
         a = active.astype(np.float64)  # (B, 5)
@@ -439,8 +441,7 @@ def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tu
     """
     B, f = A.shape
     s, L = kin.scale, cfg.finger_length_mm
-    mt, md, _, _ = kin.forward(np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 10)))  # rest, hand frame
-    mt, md = mt[0], md[0]
+    mt, md = kin.rest_tips, kin.rest_dirs
     # the visible palm surface lies a sphere radius on the camera's side of the palm spheres' centres
     side = np.where(back, -1.0, 1.0)[:, None]  # palm side or back side faces the camera
     pc = s * kin.palm_centre + side * (s * kin.palm_radius) * kin.normal  # (B, 3)
