@@ -218,3 +218,38 @@ def test_sphere_table_fits_the_mesh(hand):
     d = union_distance(V, c, model.radii_unit).abs().numpy()
     assert d.mean() < 1.5 and np.percentile(d, 95) < 4.5
     assert collision_depth(c, model.radii_unit, adjacent_pairs(model.sphere_names)).max() < 0.1
+
+
+def test_visible_sphere_table_fits_what_the_camera_sees():
+    """configs/hand/spheres_visible.yaml (fit_spheres with rendered views) explains the visible skin of the
+    subject-1 motion better than the rest-pose fit: the tracker's point term at the true pose.  Measured on
+    20 poses, 400 points each: RMS 2.25 -> 1.76 mm, so a 0.3 mm margin; the rest-pose fit itself must not
+    fall apart (same bounds as above, open hand)."""
+    from torchhand.model.hand import SphereTable, euler_xyz_to_matrix
+    from torchhand.synth.fit_spheres import sphere_centers, union_distance, visible_points
+    from torchhand.synth.motion import subject1_motion
+    from torchhand.tracker import sphere_table_path
+
+    poses = torch.as_tensor(subject1_motion()[:200:10], dtype=torch.float64)
+    rms = {}
+    for name in ("spheres.yaml", "spheres_visible.yaml"):
+        path = sphere_table_path(name)
+        m = HandModel(spheres=path).double()
+        mesh = LibHandMesh.load(m)
+        t = SphereTable.from_yaml(path)
+        link, off = torch.as_tensor(t.link), torch.as_tensor(t.offset, dtype=torch.float64)
+        r = torch.as_tensor(t.radius, dtype=torch.float64)
+        rng = np.random.default_rng(5)
+        d = []
+        for th in poses:
+            P = torch.as_tensor(visible_points(mesh, th, euler_xyz_to_matrix(th[None, 3:6])[0].numpy(), 400, rng))
+            d.append(union_distance(P, sphere_centers(m, th[None], link, off)[0], r))
+        rms[name] = float(torch.cat(d).pow(2).mean().sqrt())
+        if name == "spheres_visible.yaml":
+            V = mesh.pose(torch.zeros(26, dtype=torch.float64), 1.0)[torch.as_tensor(~mesh.stub)].double()
+            c0 = sphere_centers(m, torch.zeros(1, 26, dtype=torch.float64), link, off)[0]
+            dv = union_distance(V, c0, r).abs().numpy()
+            assert dv.mean() < 1.5 and np.percentile(dv, 95) < 4.5
+    assert rms["spheres_visible.yaml"] < rms["spheres.yaml"] - 0.3, rms
+    with pytest.raises(FileNotFoundError, match="sphere table"):
+        sphere_table_path("no_such_table.yaml")

@@ -42,6 +42,23 @@ def wrist_cut_plane(model: HandModel, pose: torch.Tensor, offset_mm: float):
     return axis.detach().numpy(), point.detach().numpy()
 
 
+def sphere_table_path(name: str | None):
+    """A sphere-table YAML: None (the default table), a path, or a file name in ``configs/hand/``."""
+    from pathlib import Path
+
+    from .config import config_dir
+
+    if name is None:
+        return None
+    p = Path(name)
+    if p.is_file():
+        return p
+    q = config_dir() / "hand" / name
+    if not q.is_file():
+        raise FileNotFoundError(f"sphere table {name!r}: neither a file nor in {q.parent}")
+    return q
+
+
 @dataclass
 class TrackerConfig:
     """Everything the tracker needs; ``configs/paper.yaml`` holds the paper's values.
@@ -55,6 +72,9 @@ class TrackerConfig:
     wrist_cut_mm: drop depth beyond a plane this far (scale 1) past the last pose's wrist, toward the
         forearm; None disables (then only the wristband gap separates the forearm).
     scale: global hand scale (MSRA subject 1: 1.1).  camera: "msra", "sr305" or "fx,fy,cx,cy".
+    spheres: the sphere table, a YAML path or a file name in ``configs/hand/``; None is
+        ``configs/hand/spheres.yaml``.  ``spheres_visible.yaml`` is also fitted to what a depth camera
+        sees of the articulated LibHand mesh (``python -m torchhand.synth.fit_spheres``; README, Results).
     baseline: None for the paper's optimizer (``optim``), "forth" for the FORTH render-and-compare PSO
         (``forth``: Oikonomidis et al. 2011, as the paper's Table 2 compares).
     motion_prediction: 0 (the paper) centres the particles on the last pose; a > 0 centres them on
@@ -65,6 +85,7 @@ class TrackerConfig:
 
     scale: float = 1.0
     camera: str = "msra"
+    spheres: str | None = None
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     cost: CostConfig = field(default_factory=CostConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
@@ -123,10 +144,10 @@ class Tracker:
     """Model-based hand tracker (paper Sec. 3-4)."""
 
     def __init__(self, config: TrackerConfig | None = None, model: HandModel | None = None):
-        """``model`` defaults to ``HandModel(scale=config.scale)``; a 'fx,fy,cx,cy' camera string assumes
+        """``model`` defaults to ``HandModel(spheres=config.spheres, scale=config.scale)``; a 'fx,fy,cx,cy' camera string assumes
         320x240 frames, pass ``camera=`` to ``step`` for other sizes."""
         self.config = config or TrackerConfig()
-        self.model = model or HandModel(scale=self.config.scale)
+        self.model = model or HandModel(spheres=sphere_table_path(self.config.spheres), scale=self.config.scale)
         self.camera = Camera.parse(self.config.camera, 320, 240)
         if self.config.baseline not in (None, "forth"):
             raise ValueError(f"baseline must be None or 'forth', got {self.config.baseline!r}")

@@ -14,7 +14,13 @@ open hand (theta = 0) and LibHand's bind pose (``theta0``, half curled), both in
 - lam_col * mean relu(r_i + r_j - |c_i - c_j|)^2 over adjacent-finger pairs in the open hand, so the
   tracker's collision term (Eq. 4) is zero at rest;
 - a weak pull to the initial offsets keeps spheres spread along their links, and every radius stays within
-  [0.6, 1.6] x its initial value (at least 3 mm), so no sphere vanishes inside its neighbours.
+  [0.6, 1.6] x its initial value (at least 3 mm), so no sphere vanishes inside its neighbours;
+- ``views`` (default 40): + lam_vis * mean over rendered views of mean_p d(p)^2, the points a depth camera
+  sees of the mesh in random articulations (``sample_poses``, its own seed), palm toward or away from the
+  camera, drawn as the tracker samples pixels.  This is the tracker's own point term (Eq. 2) at the true
+  pose: the rest-pose vertex fit left the thumb and the palm ~3 mm off the visible skin in articulated
+  poses (the skinned mesh bends where rigid sphere chains cannot), and the tracker settled ~5 mm from the
+  truth to explain them (README, Results: the tracking error started at the truth, 5.3 -> 4.4 mm).
 """
 from __future__ import annotations
 
@@ -49,6 +55,49 @@ def rest_poses(mesh: LibHandMesh) -> torch.Tensor:
     return th
 
 
+def articulated_poses(model: HandModel, n: int, seed: int = 1) -> torch.Tensor:
+    """(n, 26) random articulations (``sample_poses``, seeded, no global pose): where the skinned mesh
+    and the rigid sphere chains part ways (the thumb's base, the palm's flexing), which rest poses miss."""
+    from .motion import sample_poses
+
+    th = sample_poses(model, n, torch.Generator().manual_seed(seed)).double()
+    th[:, :6] = 0
+    return th
+
+
+def visible_points(mesh: LibHandMesh, theta: torch.Tensor, R: np.ndarray, n: int, rng: np.random.Generator,
+                   distance_mm: float = 350.0) -> np.ndarray:
+    """What a depth camera sees of the mesh articulated by ``theta`` (26,) (global part ignored) and turned
+    by R (3, 3) palm frame -> camera, ``distance_mm`` away: up to ``n`` back-projected pixels, drawn
+    uniformly as the tracker samples them, in the palm frame (scale 1), forearm-stub pixels dropped.
+    -> (K, 3)."""
+    from scipy.spatial import cKDTree
+
+    from .render import backproject, render_depth
+
+    V = mesh._skin(mesh.bone_transforms(theta[None], local=True)).double()[0].numpy()
+    t = np.array([0.0, 0.0, distance_mm])
+    depth = render_depth(V @ R.T + t, mesh.closed_faces)
+    P = backproject(depth)[depth > 0]
+    P = rng.permutation(P)[: 4 * n]
+    local = (P - t) @ R
+    _, nearest = cKDTree(V).query(local)
+    return local[~mesh.stub[nearest]][:n]
+
+
+def view_rotations(n: int, rng: np.random.Generator, std: float = 0.35) -> np.ndarray:
+    """(n, 3, 3) palm frame -> camera: palm toward the camera (even k) or away from it (odd k), turned by
+    N(0, std) rad about each axis."""
+    from scipy.spatial.transform import Rotation
+
+    flip = Rotation.from_euler("y", np.pi)
+    out = []
+    for k in range(n):
+        r = Rotation.from_rotvec(rng.normal(0.0, std, 3))
+        out.append((r * flip if k % 2 else r).as_matrix())
+    return np.stack(out) if out else np.zeros((0, 3, 3))
+
+
 def sphere_centers(model: HandModel, theta: torch.Tensor, link: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
     link_R, link_t, _ = model.local_kinematics(theta)
     return link_t[:, link] + (link_R[:, link] @ offset[:, :, None])[..., 0]
@@ -81,7 +130,9 @@ def collision_depth(centers: torch.Tensor, radii: torch.Tensor, pairs: torch.Ten
 
 
 def fit(model: HandModel | None = None, iters: int = 600, lam_in: float = 1.0, lam_reg: float = 0.002,
-        lam_col: float = 1.0, verbose: bool = True):
+        lam_col: float = 1.0, verbose: bool = True, views: int = 40, lam_vis: float = 1.0, view_points: int = 400):
+    """Returns (fitted SphereTable, before, after): per rest pose (mean, 95th percentile |vertex to union
+    surface|, max adjacent-finger overlap) mm, then (the views' visible-point RMS, nan without views)."""
     torch.manual_seed(0)
     model = model or HandModel()
     m64 = HandModel(model.urdf_path, model.spheres_path).double()
@@ -94,6 +145,10 @@ def fit(model: HandModel | None = None, iters: int = 600, lam_in: float = 1.0, l
         V = mesh._skin(mesh.bone_transforms(th[None], local=True)).double()[0].numpy()
         N = vertex_normals(V, mesh.closed_faces)
         poses.append((torch.as_tensor(V[keep]), torch.as_tensor(N[keep])))
+    rng = np.random.default_rng(0)
+    view_th = articulated_poses(m64, views, seed=3) if views else torch.zeros(0, NUM_DOF, dtype=torch.float64)
+    view_pts = [torch.as_tensor(visible_points(mesh, th, R, view_points, rng))
+                for th, R in zip(view_th, view_rotations(views, rng))]
     link = torch.as_tensor(table.link, dtype=torch.long)
     off0 = torch.as_tensor(table.offset, dtype=torch.float64)
     offset = off0.clone().requires_grad_(True)
@@ -109,6 +164,9 @@ def fit(model: HandModel | None = None, iters: int = 600, lam_in: float = 1.0, l
                 d = union_distance(V, c, radii).abs().numpy()
                 col = float(collision_depth(c, radii, pairs).max())
                 stats.append((float(d.mean()), float(np.percentile(d, 95)), col))
+            vis = [union_distance(P, sphere_centers(m64, th[None], link, offset)[0], radii) ** 2
+                   for th, P in zip(view_th, view_pts)]
+            stats.append(float(torch.cat(vis).mean().sqrt()) if vis else float("nan"))
         return stats
 
     before = evaluate(off0, torch.as_tensor(table.radius))
@@ -122,7 +180,7 @@ def fit(model: HandModel | None = None, iters: int = 600, lam_in: float = 1.0, l
         loss = lam_reg * ((offset - off0) ** 2).sum(1).mean()
         for p, (th, (V, N)) in enumerate(zip(thetas, poses)):
             c = sphere_centers(m64, th[None], link, offset)[0]
-            if p == 0:  # the open hand must not pay the collision term
+            if p < 2:  # neither rest pose may pay the collision term (adjacent fingers touch in the bind pose)
                 loss = loss + lam_col * (collision_depth(c, r, pairs) ** 2).mean()
             d = union_distance(V, c, r)
             w = torch.where(d < 0, 2.0, 1.0)
@@ -130,6 +188,9 @@ def fit(model: HandModel | None = None, iters: int = 600, lam_in: float = 1.0, l
             nn = torch.cdist(c.detach(), V).argmin(1)
             sd = ((c - V[nn]) * N[nn]).sum(1)
             loss = loss + lam_in * (torch.relu(r + sd) ** 2).mean()
+        for th, P in zip(view_th, view_pts):  # what the tracker's point term sees (Eq. 2)
+            c = sphere_centers(m64, th[None], link, offset)[0]
+            loss = loss + lam_vis / len(view_pts) * (union_distance(P, c, r) ** 2).mean()
         loss.backward()
         opt.step()
         sched.step()
@@ -147,14 +208,19 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dry-run", action="store_true", help="report only, do not write configs/hand/spheres.yaml")
     ap.add_argument("--iters", type=int, default=600)
+    ap.add_argument("--views", type=int, default=40, help="rendered views whose visible points are fitted too")
+    ap.add_argument("--lam-vis", type=float, default=1.0)
+    ap.add_argument("--out", default=None, help="output YAML (default configs/hand/spheres.yaml)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    fitted, before, after = fit(iters=args.iters)
+    fitted, before, after = fit(iters=args.iters, views=args.views, lam_vis=args.lam_vis)
     names = ("open hand (theta = 0)", "LibHand bind pose (theta0)")
     lines = []
     for n, b, a in zip(names, before, after):
         lines.append(f"{n}: mean {b[0]:.2f} -> {a[0]:.2f} mm, 95th percentile {b[1]:.2f} -> {a[1]:.2f} mm, "
                      f"max adjacent-finger overlap {b[2]:.2f} -> {a[2]:.2f} mm")
+    if args.views:
+        lines.append(f"visible points of the {args.views} views: RMS {before[-1]:.2f} -> {after[-1]:.2f} mm")
     print("\n".join(lines))
     if not args.dry_run:
         header = (
@@ -164,13 +230,14 @@ def main(argv=None):
             "offsets (link frame) and radii minimise the squared distance of mesh vertices (forearm stub\n"
             "excluded) to the sphere-union surface (double weight where a sphere pokes through the skin), plus\n"
             "a penalty keeping each sphere inside the skin and one keeping adjacent fingers' spheres apart in\n"
-            "the open hand; radii within [0.6, 1.6] x their defaults.  Fitted over two rest poses, the open\n"
-            "hand (theta = 0) and LibHand's bind pose.  |vertex to union surface| before -> after:\n"
+            "both rest poses; radii within [0.6, 1.6] x their defaults.  Fitted over two rest poses, the open\n"
+            f"hand (theta = 0) and LibHand's bind pose, and over the visible points of {args.views} rendered views\n"
+            "of random articulations (the tracker's point term).  |vertex to union surface| before -> after:\n"
             + "\n".join(lines) + "\n"
             "offset: sphere centre in its link's frame (mm, scale 1); radius: mm at scale 1.\n"
             "The LibHand 3D Hand Model by Marin Saric is licensed under CC BY 3.0 (torchhand/assets/libhand)."
         )
-        out = config_dir() / "hand" / "spheres.yaml"
+        out = args.out or config_dir() / "hand" / "spheres.yaml"
         fitted.to_yaml(out, header=header)
         print(f"wrote {out}")
 
