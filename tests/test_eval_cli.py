@@ -96,6 +96,28 @@ def test_eval_msra14_seeds_average_runs(synth_dir, tmp_path, tiny_config, capsys
     assert "comma-separated integers" in capsys.readouterr().err
 
 
+def test_eval_msra14_one_frame_protocol(synth_dir, tmp_path, tiny_config, capsys):
+    """--protocol one-frame: every frame from the previous frame's truth and from its own; no memory, so a
+    second run gives the same numbers (a tracking run would not be comparable frame by frame)."""
+    from torchhand.eval.tracking import run_one_frame
+    from torchhand.tracker import TrackerConfig
+
+    out = tmp_path / "one.json"
+    rc = main(["eval", "msra14", str(synth_dir), "--config", str(tiny_config), "--protocol", "one-frame",
+               "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())
+    assert r["protocol"] == "one-frame" and len(r["per_frame_error_mm"]) == len(r["per_frame_floor_mm"]) == 2
+    assert r["mean_error_mm"] == pytest.approx(np.mean(r["per_frame_error_mm"]))
+    assert r["floor_error_mm"] == pytest.approx(np.mean(r["per_frame_floor_mm"]))
+    # started at the truth, even the tiny optimizer stays near it (the first tracked frame's bound above)
+    assert max(r["per_frame_floor_mm"]) < 10.0
+    again = run_one_frame(synth_dir, config=TrackerConfig.load(tiny_config), progress=False)
+    assert again["per_frame_error_mm"] == r["per_frame_error_mm"]
+    assert main(["eval", "msra14", str(synth_dir), "--protocol", "one-frame", "--seeds", "1,2"]) == 2
+    assert "no memory" in capsys.readouterr().err
+
+
 def test_track_real_sr305_frames(tmp_path, tiny_config):
     """Real sensor frames (Intel SR305, 640x480, 0.125 mm units): no crash, one line per frame."""
     from pathlib import Path

@@ -123,7 +123,17 @@ def cmd_eval_msra14(a) -> int:
 
     _threads(a.threads)
     star = "*" if a.finger_init else ""
-    if a.seeds:
+    if a.protocol == "one-frame":
+        if a.seeds or a.method == "forth":
+            raise ValueError("--protocol one-frame takes neither --seeds (it has no memory to be chaotic) "
+                             "nor --method forth")
+        from .eval.tracking import run_one_frame
+
+        r = run_one_frame(a.data_dir, a.subject, a.scale, a.method, a.finger_init, a.frames, config=_tracker_config(a))
+        print(f"{r['subject']} {a.method}{star}, one frame from the previous truth: mean error "
+              f"{r['mean_error_mm']:.2f} mm, success {100 * r['success_rate']:.1f}%; "
+              f"started at the truth: {r['floor_error_mm']:.2f} mm")
+    elif a.seeds:
         from .eval.tracking import run_tracking_seeds
 
         r = run_tracking_seeds(a.data_dir, _int_list(a.seeds), a.subject, a.scale, a.method, a.finger_init, a.frames,
@@ -291,6 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--frames", default=None)
     tr.add_argument("--seeds", default=None,
                     help="comma-separated tracker seeds: run once per seed and average (tracking is chaotic)")
+    tr.add_argument("--protocol", choices=["track", "one-frame"], default="track",
+                    help="track: the paper's (first frame from ground truth, then tracking); one-frame: every "
+                         "frame from the previous frame's ground truth, no memory, so no chaos between runs")
     tr.add_argument("--json", default=None)
     tr.add_argument("--plot", default=None)
     tr.add_argument("--config", default=None)

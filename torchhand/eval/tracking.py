@@ -104,3 +104,55 @@ def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale:
         "seed_sd_mm": float(np.std(means, ddof=1)) if len(means) > 1 else float("nan"), "runs": runs,
     })
     return out
+
+
+def run_one_frame(data_dir, subject: str | None = "Subject1", scale: float | None = None, method: str = "icp-pso",
+                  finger_init: bool = True, frames: str | None = None, config: TrackerConfig | None = None,
+                  progress: bool = True) -> dict:
+    """Every frame tracked once from the ground truth of the frame before it (the previous selected frame:
+    with ``A:B:STEP``, STEP frames of motion), and once from its own.
+
+    Tracking runs are chaotic (one bad frame changes every later one: seeds of one configuration differ by
+    several mm over 200 frames), so comparing two configurations by ``run_tracking`` needs many seeds.
+    This protocol has no memory: ``per_frame_error_mm`` / ``mean_error_mm`` / ``success_rate`` measure how
+    well one frame of motion is followed from a correct start (the capture basin), ``floor_error_mm``
+    where the optimizer settles when started at the truth itself (the model's and the cost's bias).  Same
+    keys as ``run_tracking`` plus ``protocol``, ``floor_error_mm`` and ``per_frame_floor_mm``; the
+    first selected frame has no predecessor and is skipped.
+    """
+    sub = open_subject(data_dir, subject, scale)
+    s = sub.scale if scale is None else scale
+    if s is None:
+        raise ValueError(f"{sub.name}: unknown subject scale; pass --scale")
+    base = config or TrackerConfig()
+    optim = replace(base.optim, method=method, particles=None if method != base.optim.method else base.optim.particles)
+    tracker = Tracker(replace(base, scale=s, finger_init=finger_init, optim=optim, baseline=None))
+    cam = Camera(**sub.camera_params)
+    sel = list(parse_frames(frames, len(sub)))
+    if len(sel) < 2:
+        raise ValueError("the one-frame protocol needs at least two frames")
+    truth = torch.tensor(sub.joints[sel], dtype=torch.float32)
+    starts = [pose_from_joints(tracker.model, sub.joints[sel[0]])]
+    errors, floor, times = [], [], []
+    it = range(1, len(sel))
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc=f"one-frame {sub.name} {method}{'*' if finger_init else ''}", unit="frame")
+    for k in it:
+        starts.append(pose_from_joints(tracker.model, sub.joints[sel[k]], init=starts[-1]))
+        depth = sub.depth(sel[k])
+        for start, out in ((starts[-2], errors), (starts[-1], floor)):
+            tracker.reset(start)
+            t0 = time.perf_counter()
+            r = tracker.step(depth, cam)
+            times.append(time.perf_counter() - t0)
+            out.append(float(joint_error(r.joints[None], truth[k][None])[0]))
+    summary = summarize(errors)
+    return {
+        "subject": sub.name, "scale": s, "method": method, "finger_init": finger_init, "protocol": "one-frame",
+        "frames": [sel[0], sel[-1] + 1], "mean_error_mm": summary["mean_error_mm"],
+        "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
+        "floor_error_mm": float(np.mean(floor)), "fps": float(1.0 / np.median(times)),
+        "per_frame_error_mm": errors, "per_frame_floor_mm": floor, "num_threads": torch.get_num_threads(),
+    }
