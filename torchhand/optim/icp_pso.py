@@ -260,7 +260,12 @@ _LOOP = "scan"
 # - assert_indirect_indexing off: no bounds check per gathered element.  Every index in the hot path is
 #   in range by construction: sphere slots are masked to 6 bits and clamped, map lookups are clamped as
 #   integers (cost.py), the rest are constant tables.
-_OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False}
+# - cpp.min_chunk_size 65536 (inductor's default 512): a loop is split across threads only above this
+#   much work.  At 32 particles most loops of a step are a few thousand elements, and each parallel
+#   region costs a barrier; with the larger chunk only the big ones (the nearest-sphere table) are
+#   parallel.  Six runs of each, alternating order: median 51.3 -> 43.0 ms per frame (0.84x, run-to-run
+#   spread +-8 ms), identical results; every loop serial is slower (59.1 ms), as is 262144 (71.3 ms).
+_OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536}
 
 
 def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
