@@ -106,3 +106,10 @@ def test_presets_load():
     assert paper.observation.num_samples == 256 and paper.init_fraction == 0.25
     with pytest.raises(ValueError, match="unknown setting"):
         TrackerConfig.load({"optim": {"particle": 3}})
+    # a sphere table named by file in configs/hand/: the tracker's model carries it
+    vis = TrackerConfig.load({"spheres": "spheres_visible.yaml"})
+    t = Tracker(vis)
+    assert t.model.spheres_path.name == "spheres_visible.yaml" == vis.spheres
+    assert not torch.equal(t.model.radii_unit, Tracker(paper).model.radii_unit)
+    with pytest.raises(FileNotFoundError, match="sphere table"):
+        Tracker(TrackerConfig.load({"spheres": "missing.yaml"}))

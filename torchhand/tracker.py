@@ -144,8 +144,8 @@ class Tracker:
     """Model-based hand tracker (paper Sec. 3-4)."""
 
     def __init__(self, config: TrackerConfig | None = None, model: HandModel | None = None):
-        """``model`` defaults to ``HandModel(spheres=config.spheres, scale=config.scale)``; a 'fx,fy,cx,cy' camera string assumes
-        320x240 frames, pass ``camera=`` to ``step`` for other sizes."""
+        """``model`` defaults to ``HandModel(spheres=config.spheres, scale=config.scale)``; a 'fx,fy,cx,cy'
+        camera string assumes 320x240 frames, pass ``camera=`` to ``step`` for other sizes."""
         self.config = config or TrackerConfig()
         self.model = model or HandModel(spheres=sphere_table_path(self.config.spheres), scale=self.config.scale)
         self.camera = Camera.parse(self.config.camera, 320, 240)

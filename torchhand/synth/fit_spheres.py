@@ -1,7 +1,9 @@
 """Refit the 48-sphere table to the retargeted LibHand mesh (the paper fitted its spheres to its polygon model).
 
-Run: ``python -m torchhand.synth.fit_spheres`` (writes ``configs/hand/spheres.yaml``; ``--dry-run`` only
-reports).  Every sphere keeps its name, link and order (6 per finger, 8 on the thumb, 16 on the palm); its
+Run: ``python -m torchhand.synth.fit_spheres`` (writes ``configs/hand/spheres.yaml``, the rest-pose fit the
+presets use, to within 0.13 mm of the shipped file; ``--dry-run`` only reports) or
+``python -m torchhand.synth.fit_spheres --views 40 --out configs/hand/spheres_visible.yaml`` (the table
+also fitted to visible skin, below).  Every sphere keeps its name, link and order (6 per finger, 8 on the thumb, 16 on the palm); its
 offset in the link frame and its radius are optimised (Adam) over the mesh posed in two rest poses, our
 open hand (theta = 0) and LibHand's bind pose (``theta0``, half curled), both in the palm frame at scale 1:
 
@@ -11,11 +13,11 @@ open hand (theta = 0) and LibHand's bind pose (``theta0``, half curled), both in
   (forearm-stub vertices excluded); w = 2 where d < 0 (a sphere pokes through the skin), else 1;
 - sd(c): signed distance of a centre to the skin (point-to-plane through the nearest vertex, with the
   face-area-weighted vertex normal; negative inside), so relu(r + sd) keeps each sphere inside the mesh;
-- lam_col * mean relu(r_i + r_j - |c_i - c_j|)^2 over adjacent-finger pairs in the open hand, so the
+- lam_col * mean relu(r_i + r_j - |c_i - c_j|)^2 over adjacent-finger pairs in both rest poses, so the
   tracker's collision term (Eq. 4) is zero at rest;
 - a weak pull to the initial offsets keeps spheres spread along their links, and every radius stays within
   [0.6, 1.6] x its initial value (at least 3 mm), so no sphere vanishes inside its neighbours;
-- ``views`` (default 40): + lam_vis * mean over rendered views of mean_p d(p)^2, the points a depth camera
+- ``views`` (0 unless asked for): + lam_vis * mean over rendered views of mean_p d(p)^2, the points a depth camera
   sees of the mesh in random articulations (``sample_poses``, its own seed), palm toward or away from the
   camera, drawn as the tracker samples pixels.  This is the tracker's own point term (Eq. 2) at the true
   pose: the rest-pose vertex fit left the thumb and the palm ~3 mm off the visible skin in articulated
@@ -130,7 +132,7 @@ def collision_depth(centers: torch.Tensor, radii: torch.Tensor, pairs: torch.Ten
 
 
 def fit(model: HandModel | None = None, iters: int = 600, lam_in: float = 1.0, lam_reg: float = 0.002,
-        lam_col: float = 1.0, verbose: bool = True, views: int = 40, lam_vis: float = 1.0, view_points: int = 400):
+        lam_col: float = 1.0, verbose: bool = True, views: int = 0, lam_vis: float = 1.0, view_points: int = 400):
     """Returns (fitted SphereTable, before, after): per rest pose (mean, 95th percentile |vertex to union
     surface|, max adjacent-finger overlap) mm, then (the views' visible-point RMS, nan without views)."""
     torch.manual_seed(0)
@@ -208,7 +210,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dry-run", action="store_true", help="report only, do not write configs/hand/spheres.yaml")
     ap.add_argument("--iters", type=int, default=600)
-    ap.add_argument("--views", type=int, default=40, help="rendered views whose visible points are fitted too")
+    ap.add_argument("--views", type=int, default=0,
+                    help="rendered views whose visible points are fitted too (spheres_visible.yaml: 40)")
     ap.add_argument("--lam-vis", type=float, default=1.0)
     ap.add_argument("--out", default=None, help="output YAML (default configs/hand/spheres.yaml)")
     args = ap.parse_args(argv)
