@@ -206,11 +206,15 @@ def test_any_camera_object(hand):
     assert same.mean() > 0.999 and (small > 0).sum() > 500
 
 
-def test_sphere_table_fits_the_mesh(hand):
-    """configs/hand/spheres.yaml was refitted to this mesh (python -m torchhand.synth.fit_spheres)."""
+@pytest.mark.parametrize("table", ["spheres.yaml", "spheres_visible.yaml"])
+def test_sphere_table_fits_the_mesh(hand, table):
+    """Both tables in configs/hand/ were refitted to this mesh (python -m torchhand.synth.fit_spheres; the
+    visible-skin one with --views 40) and keep the rest-pose fit and the open hand collision-free."""
     from torchhand.synth.fit_spheres import adjacent_pairs, collision_depth, union_distance
+    from torchhand.tracker import sphere_table_path
 
-    model, mesh = hand
+    _, mesh = hand
+    model = HandModel(spheres=sphere_table_path(table), scale=SCALE)
     th = torch.zeros(1, 26)
     link_R, link_t, _ = model.local_kinematics(th)
     c = link_t[0, model.sphere_link] + (link_R[0, model.sphere_link] @ model.sphere_offset[:, :, None])[..., 0]
@@ -220,36 +224,26 @@ def test_sphere_table_fits_the_mesh(hand):
     assert collision_depth(c, model.radii_unit, adjacent_pairs(model.sphere_names)).max() < 0.1
 
 
-def test_visible_sphere_table_fits_what_the_camera_sees():
+def test_visible_sphere_table_fits_what_the_camera_sees(hand):
     """configs/hand/spheres_visible.yaml (fit_spheres with rendered views) explains the visible skin of the
     subject-1 motion better than the rest-pose fit: the tracker's point term at the true pose.  Measured on
-    20 poses, 400 points each: RMS 2.25 -> 1.76 mm, so a 0.3 mm margin; the rest-pose fit itself must not
-    fall apart (same bounds as above, open hand)."""
-    from torchhand.model.hand import SphereTable, euler_xyz_to_matrix
+    20 poses, 400 points each: RMS 2.25 -> 1.76 mm, so a 0.3 mm margin."""
+    from torchhand.model.hand import euler_xyz_to_matrix
     from torchhand.synth.fit_spheres import sphere_centers, union_distance, visible_points
     from torchhand.synth.motion import subject1_motion
     from torchhand.tracker import sphere_table_path
 
+    _, mesh = hand
     poses = torch.as_tensor(subject1_motion()[:200:10], dtype=torch.float64)
     rms = {}
     for name in ("spheres.yaml", "spheres_visible.yaml"):
-        path = sphere_table_path(name)
-        m = HandModel(spheres=path).double()
-        mesh = LibHandMesh.load(m)
-        t = SphereTable.from_yaml(path)
-        link, off = torch.as_tensor(t.link), torch.as_tensor(t.offset, dtype=torch.float64)
-        r = torch.as_tensor(t.radius, dtype=torch.float64)
+        m = HandModel(spheres=sphere_table_path(name)).double()
         rng = np.random.default_rng(5)
         d = []
         for th in poses:
             P = torch.as_tensor(visible_points(mesh, th, euler_xyz_to_matrix(th[None, 3:6])[0].numpy(), 400, rng))
-            d.append(union_distance(P, sphere_centers(m, th[None], link, off)[0], r))
+            d.append(union_distance(P, sphere_centers(m, th[None], m.sphere_link, m.sphere_offset)[0], m.radii_unit))
         rms[name] = float(torch.cat(d).pow(2).mean().sqrt())
-        if name == "spheres_visible.yaml":
-            V = mesh.pose(torch.zeros(26, dtype=torch.float64), 1.0)[torch.as_tensor(~mesh.stub)].double()
-            c0 = sphere_centers(m, torch.zeros(1, 26, dtype=torch.float64), link, off)[0]
-            dv = union_distance(V, c0, r).abs().numpy()
-            assert dv.mean() < 1.5 and np.percentile(dv, 95) < 4.5
     assert rms["spheres_visible.yaml"] < rms["spheres.yaml"] - 0.3, rms
     with pytest.raises(FileNotFoundError, match="sphere table"):
         sphere_table_path("no_such_table.yaml")

@@ -29,12 +29,8 @@ def pose_from_joints(model: HandModel, joints: np.ndarray, init: torch.Tensor | 
     return theta.float()
 
 
-def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None = None, method: str = "icp-pso",
-                 finger_init: bool = True, frames: str | None = None, config: TrackerConfig | None = None,
-                 progress: bool = True, on_frame=None) -> dict:
-    """Track an MSRA-2014 subject; returns the JSON-ready result (mean_error_mm, success_rate, fps,
-    per_frame_error_mm, statuses, ...).  ``on_frame(i, depth, camera, result, tracker)`` is called after
-    every frame (e.g. to draw overlays)."""
+def _subject_tracker(data_dir, subject, scale, method: str, finger_init: bool, config: TrackerConfig | None):
+    """The protocols' set-up: (subject, its scale, a Tracker for ``method`` at that scale, the camera)."""
     sub = open_subject(data_dir, subject, scale)
     s = sub.scale if scale is None else scale
     if s is None:
@@ -45,8 +41,16 @@ def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None
     else:
         optim = replace(base.optim, method=method, particles=None if method != base.optim.method else base.optim.particles)
         cfg = replace(base, scale=s, finger_init=finger_init, optim=optim, baseline=None)
-    cam = Camera(**sub.camera_params)
-    tracker = Tracker(cfg)
+    return sub, s, Tracker(cfg), Camera(**sub.camera_params)
+
+
+def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None = None, method: str = "icp-pso",
+                 finger_init: bool = True, frames: str | None = None, config: TrackerConfig | None = None,
+                 progress: bool = True, on_frame=None) -> dict:
+    """Track an MSRA-2014 subject; returns the JSON-ready result (mean_error_mm, success_rate, fps,
+    per_frame_error_mm, statuses, ...).  ``on_frame(i, depth, camera, result, tracker)`` is called after
+    every frame (e.g. to draw overlays)."""
+    sub, s, tracker, cam = _subject_tracker(data_dir, subject, scale, method, finger_init, config)
     sel = parse_frames(frames, len(sub))
     truth = torch.tensor(sub.joints[list(sel)], dtype=torch.float32)
     tracker.reset(pose_from_joints(tracker.model, sub.joints[sel[0]]))
@@ -120,14 +124,7 @@ def run_one_frame(data_dir, subject: str | None = "Subject1", scale: float | Non
     keys as ``run_tracking`` plus ``protocol``, ``floor_error_mm`` and ``per_frame_floor_mm``; the
     first selected frame has no predecessor and is skipped.
     """
-    sub = open_subject(data_dir, subject, scale)
-    s = sub.scale if scale is None else scale
-    if s is None:
-        raise ValueError(f"{sub.name}: unknown subject scale; pass --scale")
-    base = config or TrackerConfig()
-    optim = replace(base.optim, method=method, particles=None if method != base.optim.method else base.optim.particles)
-    tracker = Tracker(replace(base, scale=s, finger_init=finger_init, optim=optim, baseline=None))
-    cam = Camera(**sub.camera_params)
+    sub, s, tracker, cam = _subject_tracker(data_dir, subject, scale, method, finger_init, config)
     sel = list(parse_frames(frames, len(sub)))
     if len(sel) < 2:
         raise ValueError("the one-frame protocol needs at least two frames")

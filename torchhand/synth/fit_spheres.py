@@ -77,7 +77,7 @@ def visible_points(mesh: LibHandMesh, theta: torch.Tensor, R: np.ndarray, n: int
 
     from .render import backproject, render_depth
 
-    V = mesh._skin(mesh.bone_transforms(theta[None], local=True)).double()[0].numpy()
+    V = mesh._skin_local(theta[None]).double()[0].numpy()
     t = np.array([0.0, 0.0, distance_mm])
     depth = render_depth(V @ R.T + t, mesh.closed_faces)
     P = backproject(depth)[depth > 0]
