@@ -15,7 +15,7 @@ from torchhand.detect.fingers import _densest_sector_fraction
 from torchhand.detect.init_pose import _FREE, _kinematics, enumerate_assignments
 from torchhand.eval.metrics import joint_error
 from torchhand.model.hand import HandModel
-from torchhand.model.layout import TIP_JOINTS
+from torchhand.model.layout import FINGERS, TIP_JOINTS, finger_slice
 from torchhand.sensing.camera import Camera
 from torchhand.sensing.observation import observe
 
@@ -300,9 +300,51 @@ def test_init_with_a_single_finger_stays_sane(model):
     obs_ = observe(d, CAM)
     det = [f for f in detect_fingers(obs_, FingerConfig.from_model(model)) if f.kind == "z"]
     assert len(det) == 1
-    h = init_hypotheses(model, obs_, det, InitConfig())  # a plain list: the palm comes from obs
+    h = init_hypotheses(model, obs_, det, InitConfig(max_solved=None))  # a plain list: the palm comes from obs
     assert len(h.costs) == 10 and torch.isfinite(h.thetas).all()
     # the index (finger 0) ends where the detection says, whichever identity won
     best = model.joints(h.thetas[:1])[0]
     won = h.assignments[0][0]
     assert torch.norm(best[TIP_JOINTS[won]] - torch.as_tensor(det[0].tip, dtype=torch.float32)) < 10.0
+
+
+def test_undetected_fingers_can_take_the_last_pose(model, open_frames, cfg):
+    """``last=`` replaces only the curl: the same solve (costs, identities, the global pose and the
+    detected fingers), the undetected fingers at the given pose's angles.  Given the frame's own pose (a
+    tracker whose last pose is right), the frames with a missed finger are no longer dominated by it:
+    measured on these 24 frames, 9 with a missed finger, 6-joint error mean 19.4 -> 4.4 mm there."""
+    partial_curl, partial_last = [], []
+    for (obs_, joints), theta in zip(open_frames, open_hands(model, 24, seed=11)):
+        det = detect_fingers(obs_, cfg)
+        h0 = init_hypotheses(model, obs_, det)
+        h1 = init_hypotheses(model, obs_, det, last=theta)
+        assert h0.assignments == h1.assignments and torch.equal(h0.costs, h1.costs)
+        found = set(h1.assignments[0])
+        for i, f in enumerate(FINGERS):
+            sl = finger_slice(f)
+            want = h0.thetas[0, sl] if i in found else model.clamp(theta)[sl]
+            assert torch.allclose(h1.thetas[0, sl], want, atol=1e-6)
+        assert torch.equal(h1.thetas[:, :6], h0.thetas[:, :6])
+        if len(found) < 5:
+            err = lambda h: float(joint_error(model.joints(h.thetas[:1]), joints[None]))
+            partial_curl.append(err(h0))
+            partial_last.append(err(h1))
+    assert len(partial_curl) >= 5
+    assert np.mean(partial_last) < 0.5 * np.mean(partial_curl)
+
+
+def test_solving_the_best_starts_keeps_the_winner(model, open_frames, cfg):
+    """max_solved: only the hypotheses of lowest Eq. 5 cost at the rigid start are refined.  Measured on
+    these 24 frames: the same winner as solving all of them in all 24 (each hypothesis is solved on its
+    own, so the same winner has the same cost); on the subject-1 motion, harder, in 82%."""
+    agree = 0
+    for obs_, _ in open_frames:
+        det = detect_fingers(obs_, cfg)
+        every = init_hypotheses(model, obs_, det, InitConfig(max_solved=None))
+        best = init_hypotheses(model, obs_, det, InitConfig(max_solved=8))
+        assert len(best.costs) == min(8, len(every.costs))
+        assert float(best.costs[0]) >= float(every.costs[0]) - 1e-3  # a subset cannot do better
+        if best.assignments[0] == every.assignments[0]:
+            agree += 1
+            assert abs(float(best.costs[0]) - float(every.costs[0])) < 1e-3
+    assert agree >= 0.9 * len(open_frames)

@@ -113,3 +113,30 @@ def test_presets_load():
     assert not torch.equal(t.model.radii_unit, Tracker(paper).model.radii_unit)
     with pytest.raises(FileNotFoundError, match="sphere table"):
         Tracker(TrackerConfig.load({"spheres": "missing.yaml"}))
+
+
+def test_seeds_take_undetected_fingers_from_the_last_pose(clip):
+    """init_from_last: the finger-based seeds keep their global pose and detected fingers, and the
+    fingers detection missed take the last pose's angles instead of the curl."""
+    from torchhand.model.layout import FINGERS, finger_slice
+
+    poses, frames = clip
+    seeds = {}
+    for flag in (False, True):
+        tracker = Tracker(TrackerConfig(**SMALL, init_from_last=flag))
+        tracker.reset(poses[6])
+        # clip frame 7 (motion frame 47): three fingers found of five
+        prep = tracker._prepare(frames[7], None, tracker.pose, False, torch.Generator().manual_seed(0))
+        assert prep.seeds is not None
+        seeds[flag] = prep.seeds
+    last = tracker.pose
+    assert torch.equal(seeds[True][:, :6], seeds[False][:, :6])
+    taken = 0
+    for s0, s1 in zip(seeds[False], seeds[True]):
+        for f in FINGERS:
+            sl = finger_slice(f)
+            if torch.equal(s1[sl], last[sl]) and not torch.equal(s0[sl], last[sl]):
+                taken += 1
+            else:
+                assert torch.equal(s1[sl], s0[sl])  # a detected finger: the same solve
+    assert taken >= len(seeds[True])  # at least one missed finger per seed

@@ -67,6 +67,10 @@ class TrackerConfig:
         detection is trusted (paper: 1/4).  trust_min_fingers / trust_min_confidence: detection is
         trusted with at least this many fingers of at least this confidence.
     max_init_hypotheses: how many of the best finger-identity assignments seed particles.
+    init_from_last: the finger-based seeds' undetected fingers take the last pose's angles instead of
+        the paper's curl (not in the paper, whose initialization has no last pose).  On the subject-1
+        motion undetected fingers are mostly not curled (fingers held together merge, or hide behind the
+        palm): with the true finger identities the curled tips were 73 mm off.  Measured in the README.
     lost_point_rms_mm: a result whose point residuals (RMS over the sampled points, mm) exceed this
         is "lost": the model does not explain the data (a good fit on our synthetic data is ~2-4 mm).
     wrist_cut_mm: drop depth beyond a plane this far (scale 1) past the last pose's wrist, toward the
@@ -98,6 +102,7 @@ class TrackerConfig:
     trust_min_fingers: int = 2
     trust_min_confidence: float = 0.5
     max_init_hypotheses: int = 4
+    init_from_last: bool = False
     lost_point_rms_mm: float = 9.0
     wrist_cut_mm: float | None = 15.0
     motion_prediction: float = 0.0
@@ -239,7 +244,8 @@ class Tracker:
         if len(fingers) > 0 and (trusted or pose is None or lost):
             # a hand has five fingers: keep the five most confident detections
             best5 = sorted(fingers, key=lambda f: -f.confidence)[:5]
-            hyp = init_hypotheses(self.model, obs, best5, cfg.init, palm_points=getattr(fingers, "palm_points", None))
+            hyp = init_hypotheses(self.model, obs, best5, cfg.init, palm_points=getattr(fingers, "palm_points", None),
+                                  last=pose if cfg.init_from_last else None)
             if hyp is not None:
                 seeds = hyp.thetas[: cfg.max_init_hypotheses]
         timings["init"] = (time.perf_counter() - t2) * 1e3

@@ -16,11 +16,15 @@ from one seen from the back; the fingers' order tells.
 
 Finger identities are unknown.  The detected fingers, sorted by their angle around the palm centre in
 the image, are mapped onto every ordered subset of the model's five fingers in the same cyclic order
-(palm facing the camera) or the reverse one (back of the hand facing it), at every cyclic shift.  All
-hypotheses (at most 60, for three fingers) are solved at once as one batch: a rigid fit of the model's
-open hand gives the start, then a few Levenberg-Marquardt iterations with iteratively reweighted least
-squares (weights 1 / |residual|, which minimises the sum of norms of Eq. 5 rather than of squares) on
-the 16 free parameters, every step clamped into the joint limits.  The lowest E wins.
+(palm facing the camera) or the reverse one (back of the hand facing it), at every cyclic shift (at most
+60 hypotheses, for three fingers).  A rigid fit of the model's open hand gives each one's start; the 8
+of lowest Eq. 5 cost there (``max_solved``) are solved at once as one batch: a few Levenberg-Marquardt
+iterations with iteratively reweighted least squares (weights 1 / |residual|, which minimises the sum
+of norms of Eq. 5 rather than of squares) on the 16 free parameters, every step clamped into the joint
+limits.  The lowest E wins.
+
+Given a last pose (the tracker's, ``last=``), undetected fingers take its angles instead of the curl.
+Not in the paper, whose initialization has no last pose; see TrackerConfig.init_from_last.
 
 The kinematics of straight fingers is short (one rotation pair per finger), so it is evaluated here from
 the model's own buffers instead of the full 48-sphere forward pass; a test holds the two together.
@@ -29,7 +33,9 @@ The solver runs in numpy, float64.  Its arrays are tiny (at most 60 hypotheses x
 unknowns), so it is bound by the per-operation overhead, which is several times lower in numpy than in
 torch.  Measured on 30 frames of the synthetic subject-1 sequence, one run: 8.0 ms per frame with the
 same solver in torch, 4.9 ms in numpy, identical poses; torch.compile of the torch solver took 46 s to
-compile and ran slower than eager (8.5 ms).
+compile and ran slower than eager (8.5 ms).  Solving only the 8 best starts instead of all: on the 120
+subject-1 frames with >= 2 trusted fingers, median 4.35 -> 2.87 ms per frame, the same winner in 82%,
+best-of-4 seed 6-joint error 25.4 -> 24.2 mm (one run, three repeats).
 """
 from __future__ import annotations
 
@@ -66,6 +72,9 @@ class InitConfig:
     damping: initial Levenberg-Marquardt damping (relative to the normal matrix diagonal).
     irls_eps_mm, irls_eps_rad: floor of the IRLS residual norms (the sum of norms is not smooth at 0).
     curl: (mcp_flex, pip, dip) of undetected fingers as fractions of their upper limits: a loose fist.
+    max_solved: refine only this many hypotheses, those of lowest Eq. 5 cost at the rigid start (None:
+        all, up to 60): the solve's time grows with the batch, and the pruned ones rarely win (module
+        docstring).
     finger_length_mm: length of the segment used to anchor each finger's direction in the rigid start.
     single_thread: run torch with one intra-op thread during the solve (restored after); see
         ``_single_thread``.  Turn off if other Python threads use torch at the same time.
@@ -79,6 +88,7 @@ class InitConfig:
     irls_eps_mm: float = 1.0
     irls_eps_rad: float = 0.02
     curl: tuple[float, float, float] = (0.6, 0.7, 0.5)
+    max_solved: int | None = 8
     finger_length_mm: float = 40.0
     single_thread: bool = True
 
@@ -310,23 +320,26 @@ class _Problem:
 
 
 def init_hypotheses(model, obs, fingers, config: InitConfig | None = None, assignments=None,
-                    palm_points: np.ndarray | None = None) -> InitHypotheses | None:
+                    palm_points: np.ndarray | None = None, last: torch.Tensor | None = None
+                    ) -> InitHypotheses | None:
     """Solve Eq. 5 for every plausible finger assignment, all at once.
 
     model: HandModel.  obs: the Observation the fingers came from.  fingers: a FingerDetection or a list
     of Finger.  assignments: optional list of assignment tuples (entry k = FINGERS index of detected
     finger k) to solve instead of the enumeration (e.g. the true one).  palm_points (M, 3): the hand
-    without its fingers; default the detection's, or obs.points minus the fingers' pixels.
+    without its fingers; default the detection's, or obs.points minus the fingers' pixels.  last: a
+    pose (26,) (the tracker's last pose: see TrackerConfig.init_from_last) whose angles the undetected
+    fingers take instead of the curl.
     Returns InitHypotheses sorted by cost, or None when no finger was detected.
     """
     cfg = config or InitConfig()
     if not len(fingers):
         return None
     with _single_thread(cfg.single_thread):
-        return _solve(model, obs, fingers, cfg, assignments, palm_points)
+        return _solve(model, obs, fingers, cfg, assignments, palm_points, last)
 
 
-def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points) -> InitHypotheses | None:
+def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last) -> InitHypotheses | None:
     fl = list(fingers)
     t0 = time.perf_counter()
     kin = _kinematics(model)
@@ -355,14 +368,18 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points) -> In
     d_obs[rows, A] = dirs
     active[rows, A] = True
     R, t = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg)
-    t1 = time.perf_counter()
-    prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
     lo, hi = _free_limits(model)
     ang = np.clip(np.zeros((B, 2 * _NF)), lo, hi)
+    prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
+    if cfg.max_solved and B > cfg.max_solved:
+        keep = np.argsort(prob.evaluate(R, t, ang)[0], kind="stable")[: cfg.max_solved]
+        hyps, active, R, t, ang = [hyps[i] for i in keep], active[keep], R[keep], t[keep], ang[keep]
+        prob = _Problem(kin, t_obs[keep], d_obs[keep], active, n_obs, cfg)
+    t1 = time.perf_counter()
     R, t, ang, e = _levenberg_marquardt(prob, R, t, ang, lo, hi, cfg)
     t2 = time.perf_counter()
     q = torch.from_numpy(np.concatenate([t, _matrix_to_euler_xyz(R), ang], 1))
-    theta = _full_theta(model, q, torch.from_numpy(active), cfg)
+    theta = _full_theta(model, q, torch.from_numpy(active), cfg, last)
     order = np.argsort(e, kind="stable").tolist()
     return InitHypotheses(theta[order].float(), torch.from_numpy(e[order]).float(), [hyps[i][0] for i in order],
                           [hyps[i][1] for i in order],
@@ -485,8 +502,10 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
     return R, t, ang, e
 
 
-def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig) -> torch.Tensor:
-    """q (B, 16) + detected mask (B, 5) -> theta (B, 26): straight detected, curled undetected fingers."""
+def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig,
+                last: torch.Tensor | None = None) -> torch.Tensor:
+    """q (B, 16) + detected mask (B, 5) -> theta (B, 26): straight detected fingers, undetected ones
+    curled or, given ``last`` (26,), at its angles."""
     B = q.shape[0]
     lim = model.limits.to(q.dtype)
     theta = torch.zeros(B, NUM_DOF, dtype=q.dtype)
@@ -494,6 +513,9 @@ def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig) -
     for i, f in enumerate(FINGERS):
         sl = finger_slice(f)
         hi = lim[sl, 1]
-        curled = torch.tensor([0.0, cfg.curl[0] * hi[1], cfg.curl[1] * hi[2], cfg.curl[2] * hi[3]], dtype=q.dtype)
-        theta[:, sl] = torch.where(active[:, i, None], theta[:, sl], curled)
+        if last is not None:
+            other = last.detach().reshape(-1)[sl].to(q.dtype)
+        else:
+            other = torch.tensor([0.0, cfg.curl[0] * hi[1], cfg.curl[1] * hi[2], cfg.curl[2] * hi[3]], dtype=q.dtype)
+        theta[:, sl] = torch.where(active[:, i, None], theta[:, sl], other)
     return model.clamp(theta)
