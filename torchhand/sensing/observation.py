@@ -200,16 +200,22 @@ def _apply_cut(d: np.ndarray, camera: Camera, normal, point) -> np.ndarray:
     return np.where(drop & (d > 0), np.float32(0.0), d)
 
 
-def _full_frame_distance(dist_crop: torch.Tensor, box, camera: Camera) -> torch.Tensor:
-    """Extend a crop's distance map (px) to the whole image: outside the box, the distance to the nearest
-    box pixel plus that pixel's value.  Keeps every cost lookup on one fixed-size map."""
+def _full_frame_distance(dist_crop: torch.Tensor, box, camera: Camera, mm_per_px: float) -> torch.Tensor:
+    """Extend a crop's distance map (px) to the whole image, in mm: outside the box, the distance to the
+    nearest box pixel plus that pixel's value.  Keeps every cost lookup on one fixed-size map.
+
+    In numpy: these whole-frame element-wise passes are ~0.1 ms each on one thread, and torch's
+    two-thread versions stall for a scheduler quantum when the other core is busy (the optimizer's, in
+    pipelined tracking)."""
     u0, v0, u1, v1 = box
     out = np.pad(dist_crop.numpy(), ((v0, camera.height - v1), (u0, camera.width - u1)), mode="edge")
     u = np.arange(camera.width)
     v = np.arange(camera.height)
     du = (u - u.clip(u0, u1 - 1)).astype(np.float32)
     dv = (v - v.clip(v0, v1 - 1)).astype(np.float32)
-    return torch.from_numpy(out) + torch.from_numpy(dv[:, None] ** 2 + du[None, :] ** 2).sqrt()
+    out += np.sqrt(dv[:, None] ** 2 + du[None, :] ** 2)
+    out *= np.float32(mm_per_px)
+    return torch.from_numpy(out)
 
 
 def observe(depth, camera: Camera | None = None, config: ObservationConfig | None = None,
@@ -257,7 +263,7 @@ def observe(depth, camera: Camera | None = None, config: ObservationConfig | Non
     else:  # small hand: sample with replacement so that the cost always sees num_samples points
         idx = torch.randint(points.shape[0], (cfg.num_samples,), generator=generator)
     sampled = points[idx]
-    dist_mm = _full_frame_distance(_distance_px(crop_m, cfg), (u0, v0, u1, v1), camera) * (mean_depth / camera.fx)
+    dist_mm = _full_frame_distance(_distance_px(crop_m, cfg), (u0, v0, u1, v1), camera, mean_depth / camera.fx)
     t2 = time.perf_counter()
     full = np.zeros((camera.height, camera.width), np.float32)
     full[v0:v1, u0:u1] = crop_d.numpy()
