@@ -1,11 +1,16 @@
-# A more accurate, slower preset: the subset ICP step (3 random parameters per step, a damped 3x3
-# Gauss-Newton solve) instead of the paper's single parameter, and elitist ICP-PSO (each cluster's best
-# skips the PSO move; not in the paper); otherwise paper.yaml.  Measured on the synthetic subject-1
-# sequence (README, Results; Table 2 ICP-PSO*, scale 1.1, three seeds): 11.7 mm against 14.8 mm with the
-# subset step alone and 23.1 mm (four seeds) with paper.yaml, at ~7 vs ~13 FPS.
+# A more accurate, slower preset; none of its four changes is in the paper: the subset ICP step (3
+# random parameters per step, a damped 3x3 Gauss-Newton solve) instead of the single parameter, elitist
+# ICP-PSO (each cluster's best skips the PSO move), finger-based seeds whose undetected fingers keep the
+# last pose's angles instead of a curl (init_from_last), and the sphere table fitted also to the
+# visible skin of the articulated mesh (spheres_visible.yaml).  Measured on the synthetic subject-1
+# sequence (README, Results; Table 2 ICP-PSO*, scale 1.1, ten seeds): 9.98 mm, against 10.70 mm with the
+# rest-pose table, 11.7 mm (five seeds) without init_from_last either, 14.8 mm with the subset step alone
+# and 23.1 mm with paper.yaml, at ~6 vs ~13 FPS.
 scale: 1.0
 camera: msra
+spheres: spheres_visible.yaml
 finger_init: true
+init_from_last: true
 init_fraction: 0.25
 observation:
   num_samples: 256

@@ -104,6 +104,11 @@ def test_presets_load():
     paper = TrackerConfig.load("paper.yaml")
     assert (paper.optim.particles, paper.optim.generations, paper.optim.icp_steps, paper.optim.clusters) == (32, 20, 10, 4)
     assert paper.observation.num_samples == 256 and paper.init_fraction == 0.25
+    assert not paper.init_from_last and paper.spheres is None  # the paper's initialization and model
+    # accurate.yaml: the README's Table 2 numbers hold for exactly these choices
+    acc = TrackerConfig.load("accurate.yaml")
+    assert (acc.optim.subset_size, acc.optim.elitist, acc.init_from_last, acc.spheres) == (3, True, True,
+                                                                                           "spheres_visible.yaml")
     with pytest.raises(ValueError, match="unknown setting"):
         TrackerConfig.load({"optim": {"particle": 3}})
     # a sphere table named by file in configs/hand/: the tracker's model carries it

@@ -78,7 +78,8 @@ class TrackerConfig:
     scale: global hand scale (MSRA subject 1: 1.1).  camera: "msra", "sr305" or "fx,fy,cx,cy".
     spheres: the sphere table, a YAML path or a file name in ``configs/hand/``; None is
         ``configs/hand/spheres.yaml``.  ``spheres_visible.yaml`` is also fitted to what a depth camera
-        sees of the articulated LibHand mesh (``python -m torchhand.synth.fit_spheres``; README, Results).
+        sees of the articulated LibHand mesh (``accurate.yaml`` uses it; ``python -m
+        torchhand.synth.fit_spheres``; README, Results).
     baseline: None for the paper's optimizer (``optim``), "forth" for the FORTH render-and-compare PSO
         (``forth``: Oikonomidis et al. 2011, as the paper's Table 2 compares).
     motion_prediction: 0 (the paper) centres the particles on the last pose; a > 0 centres them on

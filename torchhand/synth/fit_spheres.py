@@ -1,8 +1,8 @@
 """Refit the 48-sphere table to the retargeted LibHand mesh (the paper fitted its spheres to its polygon model).
 
-Run: ``python -m torchhand.synth.fit_spheres`` (writes ``configs/hand/spheres.yaml``, the rest-pose fit the
-presets use, to within 0.13 mm of the shipped file; ``--dry-run`` only reports) or
-``python -m torchhand.synth.fit_spheres --views 40 --out configs/hand/spheres_visible.yaml`` (the table
+Run: ``python -m torchhand.synth.fit_spheres`` (writes ``configs/hand/spheres.yaml``, the rest-pose fit
+``paper.yaml`` and ``fast.yaml`` use, to within 0.13 mm of the shipped file; ``--dry-run`` only reports) or
+``python -m torchhand.synth.fit_spheres --views 40 --out configs/hand/spheres_visible.yaml`` (``accurate.yaml``'s table,
 also fitted to visible skin, below).  Every sphere keeps its name, link and order (6 per finger, 8 on the thumb, 16 on the palm); its
 offset in the link frame and its radius are optimised (Adam) over the mesh posed in two rest poses, our
 open hand (theta = 0) and LibHand's bind pose (``theta0``, half curled), both in the palm frame at scale 1:
