@@ -348,3 +348,12 @@ def test_solving_the_best_starts_keeps_the_winner(model, open_frames, cfg):
             agree += 1
             assert abs(float(best.costs[0]) - float(every.costs[0])) < 1e-3
     assert agree >= 0.9 * len(open_frames)
+
+
+def test_init_rejects_bad_settings(model, open_frames, cfg):
+    obs_, _ = open_frames[0]
+    det = detect_fingers(obs_, cfg)
+    with pytest.raises(ValueError, match="26 numbers"):
+        init_hypotheses(model, obs_, det, last=torch.zeros(25))
+    with pytest.raises(ValueError, match="max_solved"):
+        InitConfig(max_solved=0)

@@ -92,6 +92,10 @@ class InitConfig:
     finger_length_mm: float = 40.0
     single_thread: bool = True
 
+    def __post_init__(self):
+        if self.max_solved is not None and self.max_solved < 1:
+            raise ValueError(f"max_solved must be None (all) or at least 1, got {self.max_solved}")
+
 
 @dataclass
 class InitHypotheses:
@@ -322,17 +326,19 @@ class _Problem:
 def init_hypotheses(model, obs, fingers, config: InitConfig | None = None, assignments=None,
                     palm_points: np.ndarray | None = None, last: torch.Tensor | None = None
                     ) -> InitHypotheses | None:
-    """Solve Eq. 5 for every plausible finger assignment, all at once.
+    """Solve Eq. 5 for the plausible finger assignments (the ``config.max_solved`` best starts), all at once.
 
     model: HandModel.  obs: the Observation the fingers came from.  fingers: a FingerDetection or a list
     of Finger.  assignments: optional list of assignment tuples (entry k = FINGERS index of detected
-    finger k) to solve instead of the enumeration (e.g. the true one).  palm_points (M, 3): the hand
+    finger k) to solve instead of the enumeration (e.g. the true one), all of them.  palm_points (M, 3): the hand
     without its fingers; default the detection's, or obs.points minus the fingers' pixels.  last: a
     pose (26,) (the tracker's last pose: see TrackerConfig.init_from_last) whose angles the undetected
     fingers take instead of the curl.
     Returns InitHypotheses sorted by cost, or None when no finger was detected.
     """
     cfg = config or InitConfig()
+    if last is not None and torch.as_tensor(last).numel() != NUM_DOF:
+        raise ValueError(f"last must be a pose of {NUM_DOF} numbers, got shape {tuple(torch.as_tensor(last).shape)}")
     if not len(fingers):
         return None
     with _single_thread(cfg.single_thread):
@@ -371,7 +377,7 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
     lo, hi = _free_limits(model)
     ang = np.clip(np.zeros((B, 2 * _NF)), lo, hi)
     prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
-    if cfg.max_solved and B > cfg.max_solved:
+    if assignments is None and cfg.max_solved is not None and B > cfg.max_solved:
         keep = np.argsort(prob.evaluate(R, t, ang)[0], kind="stable")[: cfg.max_solved]
         hyps, active, R, t, ang = [hyps[i] for i in keep], active[keep], R[keep], t[keep], ang[keep]
         prob = _Problem(kin, t_obs[keep], d_obs[keep], active, n_obs, cfg)
@@ -514,7 +520,7 @@ def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig,
         sl = finger_slice(f)
         hi = lim[sl, 1]
         if last is not None:
-            other = last.detach().reshape(-1)[sl].to(q.dtype)
+            other = torch.as_tensor(last).detach().reshape(-1)[sl].to(q.dtype)
         else:
             other = torch.tensor([0.0, cfg.curl[0] * hi[1], cfg.curl[1] * hi[2], cfg.curl[2] * hi[3]], dtype=q.dtype)
         theta[:, sl] = torch.where(active[:, i, None], theta[:, sl], other)
