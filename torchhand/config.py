@@ -37,6 +37,16 @@ def config_path(relative: str) -> Path:
     return p
 
 
+def find_config(source: str | Path, subdir: str = "") -> Path | None:
+    """``source`` itself if it is a file, else the file of that name in ``configs/<subdir>``; None if
+    neither exists (the caller says what was missing)."""
+    path = Path(source)
+    if path.is_file():
+        return path
+    alt = config_dir() / subdir / source
+    return alt if alt.is_file() else None
+
+
 def from_dict(cls: type[T], data: dict[str, Any] | None) -> T:
     """Build dataclass ``cls`` from a (nested) dict, rejecting unknown keys."""
     data = dict(data or {})
@@ -66,13 +76,9 @@ def load_config(cls: type[T], source: str | Path | dict | None = None) -> T:
         return cls()
     if isinstance(source, dict):
         return from_dict(cls, source)
-    path = Path(source)
-    if not path.exists():
-        alt = config_dir() / source
-        if alt.exists():
-            path = alt
-        else:
-            raise FileNotFoundError(f"config file not found: {source}")
+    path = find_config(source)
+    if path is None:
+        raise FileNotFoundError(f"config file not found: {source}")
     return from_dict(cls, yaml.safe_load(path.read_text()) or {})
 
 

@@ -44,19 +44,14 @@ def wrist_cut_plane(model: HandModel, pose: torch.Tensor, offset_mm: float):
 
 def sphere_table_path(name: str | None):
     """A sphere-table YAML: None (the default table), a path, or a file name in ``configs/hand/``."""
-    from pathlib import Path
-
-    from .config import config_dir
+    from .config import config_dir, find_config
 
     if name is None:
         return None
-    p = Path(name)
-    if p.is_file():
-        return p
-    q = config_dir() / "hand" / name
-    if not q.is_file():
-        raise FileNotFoundError(f"sphere table {name!r}: neither a file nor in {q.parent}")
-    return q
+    path = find_config(name, "hand")
+    if path is None:
+        raise FileNotFoundError(f"sphere table {name!r}: neither a file nor in {config_dir() / 'hand'}")
+    return path
 
 
 @dataclass

@@ -337,8 +337,11 @@ def init_hypotheses(model, obs, fingers, config: InitConfig | None = None, assig
     Returns InitHypotheses sorted by cost, or None when no finger was detected.
     """
     cfg = config or InitConfig()
-    if last is not None and torch.as_tensor(last).numel() != NUM_DOF:
-        raise ValueError(f"last must be a pose of {NUM_DOF} numbers, got shape {tuple(torch.as_tensor(last).shape)}")
+    if last is not None:
+        last = torch.as_tensor(last).detach()
+        if last.numel() != NUM_DOF:
+            raise ValueError(f"last must be a pose of {NUM_DOF} numbers, got shape {tuple(last.shape)}")
+        last = last.reshape(-1)
     if not len(fingers):
         return None
     with _single_thread(cfg.single_thread):
@@ -511,7 +514,7 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
 def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig,
                 last: torch.Tensor | None = None) -> torch.Tensor:
     """q (B, 16) + detected mask (B, 5) -> theta (B, 26): straight detected fingers, undetected ones
-    curled or, given ``last`` (26,), at its angles."""
+    curled or, given ``last`` (26,) flat, at its angles."""
     B = q.shape[0]
     lim = model.limits.to(q.dtype)
     theta = torch.zeros(B, NUM_DOF, dtype=q.dtype)
@@ -520,7 +523,7 @@ def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig,
         sl = finger_slice(f)
         hi = lim[sl, 1]
         if last is not None:
-            other = torch.as_tensor(last).detach().reshape(-1)[sl].to(q.dtype)
+            other = last[sl].to(q.dtype)
         else:
             other = torch.tensor([0.0, cfg.curl[0] * hi[1], cfg.curl[1] * hi[2], cfg.curl[2] * hi[3]], dtype=q.dtype)
         theta[:, sl] = torch.where(active[:, i, None], theta[:, sl], other)
