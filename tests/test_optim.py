@@ -136,6 +136,26 @@ def test_compiled_matches_eager(model, frames, method, extra):
     assert comp.best_cost.item() == pytest.approx(eager.best_cost.item(), rel=1e-3)
 
 
+@pytest.mark.parametrize("compiled", [False, True])
+def test_evaluate_matches_the_cost_and_the_kinematics(model, frames, compiled):
+    """The tracker's one-call scoring (Optimizer.evaluate) against the public Cost and HandModel.joints:
+    the same formula, so only float rounding differs (summation order in the compiled reductions; measured
+    1e-6 relative, 3e-5 mm): 1e-5 relative, 1e-3 mm."""
+    theta, obs = frames[1]
+    poses = perturb_to_level(model, theta, 15, 45, 3, torch.Generator().manual_seed(5))
+    opt = Optimizer(model, OptimConfig(compile=compiled))
+    terms, joints = opt.evaluate(obs, poses)
+    ref = Cost(model, obs)(poses)
+    assert terms.shape == (3, 3) and joints.shape == (3, 21, 3)
+    assert terms == pytest.approx(torch.stack([ref.point, ref.silhouette, ref.collision], 1), rel=1e-5, abs=1e-4)
+    assert terms[:, 0].min() > 1.0  # perturbed poses: the point term is not trivially zero
+    assert (joints - model.joints(poses)).abs().max() < 1e-3
+    with pytest.raises(ValueError, match="finite"):
+        opt.evaluate(obs, poses[:, :25])
+    with pytest.raises(ValueError, match="finite"):
+        opt.evaluate(obs, torch.full((1, 26), float("nan")))
+
+
 def test_refresh_must_divide_the_steps():
     with pytest.raises(ValueError, match="refresh_every must divide"):
         OptimConfig(icp_steps=10, refresh_every=3)

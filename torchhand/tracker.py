@@ -279,7 +279,7 @@ class Tracker:
 
         pose = res.best
         with torch.no_grad():
-            terms = self.optimizer_cost_terms(ot, pose)
+            terms, joints = self._score(ot, pose)
         rms = float(np.sqrt(terms["point"] / max(cfg.cost.point_weight, 1e-12) / ot.sampled.shape[0]))
         status = "tracking"
         if rms > cfg.lost_point_rms_mm:
@@ -292,13 +292,20 @@ class Tracker:
         if not self.lost or self.pose is None:
             self.previous = self.pose
             self.pose = pose
-        joints = self.model.joints(pose[None])[0]
         timings["rest"] = (time.perf_counter() - t4) * 1e3
         timings["total"] = (time.perf_counter() - prep.t0) * 1e3
         return FrameResult(pose, joints, terms["total"], terms, status, timings, list(fingers), obs)
 
-    def optimizer_cost_terms(self, ot: ObservationTensors, pose: torch.Tensor) -> dict:
+    def _score(self, ot: ObservationTensors, pose: torch.Tensor) -> tuple[dict, torch.Tensor]:
+        """The cost terms (dict of floats) and joints (21, 3) of ``pose`` (26,): one (compiled) call of
+        the ICP-PSO optimizer's evaluation; the FORTH baseline scores with the cost and FK in eager."""
+        if isinstance(self.optimizer, Optimizer):
+            t, joints = self.optimizer.evaluate(ot, pose[None])
+            point, silhouette, collision = (float(v) for v in t[0])
+            return ({"total": point + silhouette + collision, "point": point, "silhouette": silhouette,
+                     "collision": collision}, joints[0])
         from .cost import Cost
 
         t = Cost(self.model, ot, self.config.cost)(pose[None])
-        return {k: float(getattr(t, k)[0]) for k in ("total", "point", "silhouette", "collision")}
+        return ({k: float(getattr(t, k)[0]) for k in ("total", "point", "silhouette", "collision")},
+                self.model.joints(pose[None])[0])

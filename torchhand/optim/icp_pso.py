@@ -285,6 +285,23 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     return fn
 
 
+def _evaluate_fn(scale: float, compiled: bool, shape: tuple):
+    """Cached ``evaluate(theta_t (26, N), frame, const) -> (terms (3, N), joints_t (3, 21, N))``: the
+    weighted point, silhouette and collision sums of Eq. 1 and the joints, one call (compiled or not)."""
+    key = ("evaluate", scale, shape if compiled else None)
+    fn = _COMPILED.get(key)
+    if fn is None:
+        def evaluate(theta_t, fr: _Frame, const: _Constants):
+            centers_t, joints_t = fk_channels(theta_t, const.fk, scale)
+            r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
+                                 const.sqrt_w, const.pairs)
+            return torch.stack([(a * a).sum(0) for a in r]), joints_t
+        fn = torch.compile(evaluate, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None) if compiled \
+            else evaluate
+        _COMPILED[key] = fn
+    return fn
+
+
 class Optimizer:
     """Runs one method of the family on a cost.
 
@@ -305,6 +322,23 @@ class Optimizer:
             collision_pairs(model), model.radii.to(dtype).clone(),
             FKConstants(*(t.clone() for t in model.fk_constants())),
         )
+
+    def evaluate(self, obs: ObservationTensors, theta: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cost's terms and the joints of poses, as the optimizer scores them.
+
+        theta (N, 26) -> (terms (N, 3): weighted point, silhouette and collision sums, E = terms.sum(-1);
+        joints (N, 21, 3) mm).  One call, compiled like the optimizer (``config.compile``): the tracker's
+        per-frame bookkeeping, which as separate eager calls (Cost and the FK) took ~1-2 ms a frame.
+        """
+        if theta.ndim != 2 or theta.shape[1] != NUM_DOF or not torch.isfinite(theta).all():
+            raise ValueError(f"poses must be finite and (N, {NUM_DOF}), got shape {tuple(theta.shape)}")
+        dtype = self.model.limits.dtype
+        fr = _Frame.of(obs, dtype)
+        theta_t = theta.to(dtype).T.contiguous()
+        fn = _evaluate_fn(self.model.scale, self.config.compile,
+                          (tuple(theta_t.shape), tuple(fr.points_t.shape), tuple(fr.depth.shape)))
+        terms, joints_t = fn(theta_t, fr, self.const)
+        return terms.T.contiguous(), joints_t.permute(2, 1, 0).contiguous()
 
     def draw_randoms(self, n: int, generator: torch.Generator, dtype=torch.float32):
         """All random numbers of one frame: ICP parameter choices (G, m, N[, s]) and PSO r1, r2 (G, N, 26)."""
