@@ -550,21 +550,22 @@ def detect_fingers(obs, config: FingerConfig | None = None) -> FingerDetection:
         taken |= seg
     z = _detect_z(grid, cfg, taken)
     t3 = time.perf_counter()
-    # one label image for all segments, upsampled once: finger k's full-resolution pixels are label k + 1
+    # one low-resolution label image for all segments (finger k is label k + 1), read once at the crop's
+    # hand pixels: one pass over the crop instead of one per finger (row-major order either way)
     fingers = [f for f, _ in xy + z]
     k = grid.k
     label = np.zeros(grid.mask.shape, np.int8)
     for i, (_, seg) in enumerate(xy + z):
         label[seg] = i + 1
-    up = np.repeat(np.repeat(label, k, 0), k, 1)
-    up[~grid.full_mask] = -1
     fu, fv = grid.full_origin
+    hv, hu = np.nonzero(grid.full_mask)
+    hl = label[hv // k, hu // k]
     for i, f in enumerate(fingers):
-        v, u = np.nonzero(up == i + 1)
-        f.pixels = np.stack([u + fu, v + fv], axis=1).astype(np.int64)
+        sel = hl == i + 1
+        f.pixels = np.stack([hu[sel] + fu, hv[sel] + fv], axis=1).astype(np.int64)
     # palm: the hand minus every finger's blocks
-    vv, uu = np.nonzero(up == 0)
-    uu, vv = uu + fu, vv + fv
+    sel = hl == 0
+    uu, vv = hu[sel] + fu, hv[sel] + fv
     zz = depth[vv, uu].astype(np.float64)
     cam = obs.camera
     palm_points = np.stack([(uu - cam.cx) * zz / cam.fx, (vv - cam.cy) * zz / cam.fy, zz], axis=1)
