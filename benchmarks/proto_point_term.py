@@ -1,0 +1,180 @@
+"""Could a hand-written kernel beat inductor on the ICP step's point term?  A measurement, not product code.
+
+The point term on the hot path's shapes (256 points, 48 spheres, 32 particles, one thread): nearest sphere,
+residual and its derivative along a tangent, as (a) inductor compiles ``point_residuals_t`` + jvp, (b) one
+C++ loop nest (dense, vectorised by GCC), (c) the same pruned by the previous step's correspondence (exact:
+a sphere can only win where r_k - best < d < r_k + best, tested on d^2 first).  Builds a throwaway
+extension with ``torch.utils.cpp_extension.load_inline`` (~30 s, needs ninja and a C++ compiler).
+
+    python benchmarks/proto_point_term.py
+
+Result and discussion: benchmarks/README.md, "Inside the ICP step".
+"""
+import os, statistics, tempfile, time
+
+import torch
+
+SRC = r"""
+#include <torch/extension.h>
+#include <cmath>
+#include <limits>
+std::vector<torch::Tensor> point_term(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R) {
+  const int S = P.size(1), K = C.size(1), N = C.size(2);
+  auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
+  const float *p = P.data_ptr<float>(), *c = C.data_ptr<float>(), *t = T.data_ptr<float>(), *rad = R.data_ptr<float>();
+  float *ro = r.data_ptr<float>(), *jo = J.data_ptr<float>();
+  const int KN = K * N;
+  alignas(64) float best[64]; alignas(64) int bk[64];
+  for (int s = 0; s < S; ++s) {
+    const float px = p[s], py = p[S + s], pz = p[2 * S + s];
+    for (int n = 0; n < N; ++n) { best[n] = std::numeric_limits<float>::infinity(); bk[n] = 0; }
+    for (int k = 0; k < K; ++k) {
+      const float rk = rad[k];
+      const float *cx = c + k * N, *cy = c + KN + k * N, *cz = c + 2 * KN + k * N;
+      #pragma GCC ivdep
+      for (int n = 0; n < N; ++n) {
+        float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
+        float d = std::sqrt(dx * dx + dy * dy + dz * dz);
+        float e = std::fabs(d - rk);
+        bool lt = e < best[n];
+        best[n] = lt ? e : best[n];
+        bk[n] = lt ? k : bk[n];
+      }
+    }
+    #pragma GCC ivdep
+    for (int n = 0; n < N; ++n) {
+      const int o = bk[n] * N + n;
+      float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
+      float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
+      float e = d - rad[bk[n]];
+      float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
+      ro[s * N + n] = std::fabs(e);
+      jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
+    }
+  }
+  return {r, J};
+}
+std::vector<torch::Tensor> point_term_pruned(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R, torch::Tensor prev) {
+  const int S = P.size(1), K = C.size(1), N = C.size(2);
+  auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
+  auto idx = torch::empty({S, N}, prev.options());
+  const float *p = P.data_ptr<float>(), *c = C.data_ptr<float>(), *t = T.data_ptr<float>(), *rad = R.data_ptr<float>();
+  const int *pv = prev.data_ptr<int>();
+  float *ro = r.data_ptr<float>(), *jo = J.data_ptr<float>(); int *io = idx.data_ptr<int>();
+  const int KN = K * N;
+  alignas(64) float best[64]; alignas(64) int bk[64]; alignas(64) float lo2[64]; alignas(64) float hi2[64];
+  long skipped = 0, total = 0;
+  for (int s = 0; s < S; ++s) {
+    const float px = p[s], py = p[S + s], pz = p[2 * S + s];
+    float bmax = 0.f;
+    for (int n = 0; n < N; ++n) {
+      const int k = pv[s * N + n], o = k * N + n;
+      float dx = px - c[o], dy = py - c[KN + o], dz = pz - c[2 * KN + o];
+      best[n] = std::fabs(std::sqrt(dx * dx + dy * dy + dz * dz) - rad[k]); bk[n] = k;
+      bmax = std::max(bmax, best[n]);
+    }
+    for (int k = 0; k < K; ++k) {
+      const float rk = rad[k];
+      const float *cx = c + k * N, *cy = c + KN + k * N, *cz = c + 2 * KN + k * N;
+      // a sphere can only win where rk - best < d < rk + best: test every lane on d^2 first
+      const float lo = std::max(rk - bmax, 0.f), hi = rk + bmax;
+      const float lo2s = lo * lo, hi2s = hi * hi;
+      bool any = false;
+      #pragma GCC ivdep
+      for (int n = 0; n < N; ++n) {
+        float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
+        float d2 = dx * dx + dy * dy + dz * dz;
+        any |= (d2 > lo2s) & (d2 < hi2s);
+      }
+      if (!any) continue;
+      #pragma GCC ivdep
+      for (int n = 0; n < N; ++n) {
+        float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
+        float d = std::sqrt(dx * dx + dy * dy + dz * dz);
+        float e = std::fabs(d - rk);
+        bool lt = (e < best[n]) | ((e == best[n]) & (k < bk[n]));
+        best[n] = lt ? e : best[n];
+        bk[n] = lt ? k : bk[n];
+      }
+    }
+    #pragma GCC ivdep
+    for (int n = 0; n < N; ++n) {
+      const int o = bk[n] * N + n;
+      float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
+      float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
+      float e = d - rad[bk[n]];
+      float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
+      ro[s * N + n] = std::fabs(e);
+      jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
+      io[s * N + n] = bk[n];
+    }
+  }
+  return {r, J, idx};
+}
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) { m.def("point_term", &point_term); m.def("point_term_pruned", &point_term_pruned); }
+"""
+
+
+def _median_us(f, n: int = 500) -> float:
+    ts = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t0)
+    return 1e6 * statistics.median(ts)
+
+
+def main() -> int:
+    from torch.utils.cpp_extension import load_inline
+
+    from torchhand import HandModel
+    from torchhand.cost import nearest_sphere_t, point_residuals_t
+    from torchhand.synth.motion import subject1_motion
+
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    ext = load_inline("torchhand_point_term_proto", cpp_sources=SRC,
+                      extra_cflags=["-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math"],
+                      build_directory=tempfile.mkdtemp(prefix="torchhand_proto_"), verbose=False)
+    build = time.perf_counter() - t0
+    S, K, N = 256, 48, 32
+    g = torch.Generator().manual_seed(0)
+    model = HandModel(scale=1.1)
+    theta = torch.as_tensor(subject1_motion())[:N].float()
+    cen = model.forward_channels(theta.T.contiguous())[0].contiguous()  # 32 real poses' sphere centres
+    pts = (cen[:, torch.randint(K, (S,), generator=g), 0] + torch.randn(3, S, generator=g) * 8).contiguous()
+    tan = torch.randn(3, K, N, generator=g).contiguous()
+    rad = model.radii.float().contiguous()
+    # the previous step's correspondences: the nearest spheres of slightly moved centres
+    prev = nearest_sphere_t(pts, (cen + torch.randn(3, K, N, generator=g) * 0.5), rad).int().contiguous()
+    truth = nearest_sphere_t(pts, cen, rad).int()
+
+    def torch_term(P, C, T, R):
+        return torch.func.jvp(lambda c: point_residuals_t(P, c, R), (C,), (T,))
+    opts = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536}
+    tc = torch.compile(torch_term, dynamic=False, fullgraph=True, options=opts)
+    r0, j0 = tc(pts, cen, tan, rad)
+    r1, _ = ext.point_term(pts, cen, tan, rad)
+    r2, _, i2 = ext.point_term_pruned(pts, cen, tan, rad, prev)
+    empty = torch.compile(lambda p, c, t, r: (p.sum() + c.sum(), t.sum() + r.sum()), dynamic=False, fullgraph=True,
+                          options=opts)
+    empty(pts, cen, tan, rad)
+    rows = {"inductor: point_residuals_t + jvp, compiled": lambda: tc(pts, cen, tan, rad),
+            "C++, dense": lambda: ext.point_term(pts, cen, tan, rad),
+            "C++, pruned by the previous correspondence": lambda: ext.point_term_pruned(pts, cen, tan, rad, prev),
+            "(a near-empty compiled call with the same inputs)": lambda: empty(pts, cen, tan, rad)}
+    times = {k: min(_median_us(f) for _ in range(2)) for k, f in rows.items()}
+    print(f"proto_point_term: {os.cpu_count()} cores, torch {torch.__version__}, 1 thread, {S} points x {K} spheres x "
+          f"{N} particles; extension built in {build:.0f} s; load average {os.getloadavg()[0]:.1f}")
+    print("| point term | us per call |\n|---|---|")
+    for k, v in times.items():
+        print(f"| {k} | {v:.1f} |")
+    print(f"residuals agree with inductor's to {float((r1 - r0).abs().max()):.1e} mm (dense), "
+          f"{float((r2 - r0).abs().max()):.1e} mm (pruned); pruned picks the table's sphere in "
+          f"{100 * float((i2 == truth).float().mean()):.2f}% of pairs; the previous correspondence differs in "
+          f"{100 * float((prev != truth).float().mean()):.1f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
