@@ -3,7 +3,10 @@
 The point term on the hot path's shapes (256 points, 48 spheres, 32 particles, one thread): nearest sphere,
 residual and its derivative along a tangent, as (a) inductor compiles ``point_residuals_t`` + jvp, (b) one
 C++ loop nest (dense, vectorised by GCC), (c) the same pruned by the previous step's correspondence (exact:
-a sphere can only win where r_k - best < d < r_k + best, tested on d^2 first).  Builds a throwaway
+a sphere can only win where r_k - best < d < r_k + best, tested on d^2 first), (d) pruned by bounding spheres
+of the hand's parts (five fingers, the palm in four: a part is skipped when, for every particle, the point is
+farther from the part's bounding sphere than its best so far).  On a real frame: the 256 points observe()
+samples and 32 particles drawn as the tracker draws them.  Builds a throwaway
 extension with ``torch.utils.cpp_extension.load_inline`` (~30 s, needs ninja and a C++ compiler).
 
     python benchmarks/proto_point_term.py
@@ -18,6 +21,8 @@ SRC = r"""
 #include <torch/extension.h>
 #include <cmath>
 #include <limits>
+#include <algorithm>
+#include <vector>
 std::vector<torch::Tensor> point_term(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R) {
   const int S = P.size(1), K = C.size(1), N = C.size(2);
   auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
@@ -111,7 +116,86 @@ std::vector<torch::Tensor> point_term_pruned(torch::Tensor P, torch::Tensor C, t
   }
   return {r, J, idx};
 }
-PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) { m.def("point_term", &point_term); m.def("point_term_pruned", &point_term_pruned); }
+// groups: gstart (G+1) offsets into spheres sorted by group (sphere order = perm)
+std::vector<torch::Tensor> point_term_groups(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R,
+                                             torch::Tensor perm_t, torch::Tensor gstart_t) {
+  const int S = P.size(1), K = C.size(1), N = C.size(2), G = gstart_t.size(0) - 1;
+  auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
+  auto idx = torch::empty({S, N}, torch::dtype(torch::kInt32));
+  const float *p = P.data_ptr<float>(), *c = C.data_ptr<float>(), *t = T.data_ptr<float>(), *rad = R.data_ptr<float>();
+  const int *perm = perm_t.data_ptr<int>(), *gs = gstart_t.data_ptr<int>();
+  float *ro = r.data_ptr<float>(), *jo = J.data_ptr<float>(); int *io = idx.data_ptr<int>();
+  const int KN = K * N;
+  // bounding sphere of every group, per particle
+  std::vector<float> gc(3 * G * N), gr(G * N);
+  for (int g = 0; g < G; ++g) {
+    const int m = gs[g + 1] - gs[g];
+    for (int n = 0; n < N; ++n) {
+      float sx = 0, sy = 0, sz = 0;
+      for (int q = gs[g]; q < gs[g + 1]; ++q) { int k = perm[q]; sx += c[k*N+n]; sy += c[KN+k*N+n]; sz += c[2*KN+k*N+n]; }
+      sx /= m; sy /= m; sz /= m;
+      float rr = 0;
+      for (int q = gs[g]; q < gs[g + 1]; ++q) { int k = perm[q];
+        float dx = c[k*N+n]-sx, dy = c[KN+k*N+n]-sy, dz = c[2*KN+k*N+n]-sz;
+        rr = std::max(rr, std::sqrt(dx*dx+dy*dy+dz*dz) + rad[k]); }
+      gc[(0*G+g)*N+n] = sx; gc[(1*G+g)*N+n] = sy; gc[(2*G+g)*N+n] = sz; gr[g*N+n] = rr * 1.0001f + 1e-4f;
+    }
+  }
+  alignas(64) float best[64]; alignas(64) int bk[64]; alignas(64) float lb[16][64];
+  long evaluated = 0;
+  for (int s = 0; s < S; ++s) {
+    const float px = p[s], py = p[S + s], pz = p[2 * S + s];
+    for (int n = 0; n < N; ++n) { best[n] = std::numeric_limits<float>::infinity(); bk[n] = 0; }
+    float lbmin[16];
+    for (int g = 0; g < G; ++g) {
+      float mn = std::numeric_limits<float>::infinity();
+      #pragma GCC ivdep
+      for (int n = 0; n < N; ++n) {
+        float dx = px - gc[(0*G+g)*N+n], dy = py - gc[(1*G+g)*N+n], dz = pz - gc[(2*G+g)*N+n];
+        float v = std::sqrt(dx*dx+dy*dy+dz*dz) - gr[g*N+n];
+        lb[g][n] = v; mn = std::min(mn, v);
+      }
+      lbmin[g] = mn;
+    }
+    int order[16]; for (int g = 0; g < G; ++g) order[g] = g;
+    std::sort(order, order + G, [&](int a, int b) { return lbmin[a] < lbmin[b]; });
+    for (int oi = 0; oi < G; ++oi) {
+      const int g = order[oi];
+      bool need = false;
+      for (int n = 0; n < N; ++n) need |= lb[g][n] < best[n];
+      if (!need) continue;
+      for (int q = gs[g]; q < gs[g + 1]; ++q) {
+        const int k = perm[q]; const float rk = rad[k];
+        const float *cx = c + k * N, *cy = c + KN + k * N, *cz = c + 2 * KN + k * N;
+        evaluated += N;
+        #pragma GCC ivdep
+        for (int n = 0; n < N; ++n) {
+          float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
+          float e = std::fabs(std::sqrt(dx * dx + dy * dy + dz * dz) - rk);
+          bool lt = (e < best[n]) | ((e == best[n]) & (k < bk[n]));
+          best[n] = lt ? e : best[n]; bk[n] = lt ? k : bk[n];
+        }
+      }
+    }
+    #pragma GCC ivdep
+    for (int n = 0; n < N; ++n) {
+      const int o = bk[n] * N + n;
+      float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
+      float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
+      float e = d - rad[bk[n]];
+      float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
+      ro[s * N + n] = std::fabs(e);
+      jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
+      io[s * N + n] = bk[n];
+    }
+  }
+  auto frac = torch::full({1}, (float)evaluated / ((float)S * K * N));
+  return {r, J, idx, frac};
+}
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("point_term", &point_term); m.def("point_term_pruned", &point_term_pruned);
+  m.def("point_term_groups", &point_term_groups);
+}
 """
 
 
@@ -137,17 +221,33 @@ def main() -> int:
                       extra_cflags=["-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math"],
                       build_directory=tempfile.mkdtemp(prefix="torchhand_proto_"), verbose=False)
     build = time.perf_counter() - t0
+    from torchhand import Camera, observe
+    from torchhand.optim.particles import init_particles
+    from torchhand.synth import render_frame
+    from torchhand.tracker import wrist_cut_plane
+
     S, K, N = 256, 48, 32
     g = torch.Generator().manual_seed(0)
     model = HandModel(scale=1.1)
-    theta = torch.as_tensor(subject1_motion())[:N].float()
-    cen = model.forward_channels(theta.T.contiguous())[0].contiguous()  # 32 real poses' sphere centres
-    pts = (cen[:, torch.randint(K, (S,), generator=g), 0] + torch.randn(3, S, generator=g) * 8).contiguous()
-    tan = torch.randn(3, K, N, generator=g).contiguous()
+    theta = torch.as_tensor(subject1_motion())[40].float()
+    obs = observe(render_frame(theta, scale=1.1, seed=0), Camera.msra(), generator=torch.Generator().manual_seed(0),
+                  cut=wrist_cut_plane(model, theta, 15))
+    pts = obs.sampled.float().T.contiguous()
+    parts = init_particles(model, theta, N, torch.Generator().manual_seed(0))
+    cen = model.forward_channels(parts.T.contiguous())[0].contiguous()
+    tan = (torch.randn(3, K, N, generator=g) * 20).contiguous()
     rad = model.radii.float().contiguous()
     # the previous step's correspondences: the nearest spheres of slightly moved centres
     prev = nearest_sphere_t(pts, (cen + torch.randn(3, K, N, generator=g) * 0.5), rad).int().contiguous()
     truth = nearest_sphere_t(pts, cen, rad).int()
+    # parts: the five fingers, the palm split in four by the spheres' x at rest
+    grp = model.fk_constants().part[:K].clone()
+    palm = (grp == 5).nonzero().flatten()
+    rest_x = model.forward_channels(torch.zeros(26, 1))[0][0, palm, 0]
+    for i, chunk in enumerate(rest_x.argsort().tensor_split(4)):
+        grp[palm[chunk]] = 5 + i
+    perm = grp.argsort(stable=True).int().contiguous()
+    gstart = torch.cat([torch.zeros(1, dtype=torch.long), torch.bincount(grp).cumsum(0)]).int().contiguous()
 
     def torch_term(P, C, T, R):
         return torch.func.jvp(lambda c: point_residuals_t(P, c, R), (C,), (T,))
@@ -156,12 +256,14 @@ def main() -> int:
     r0, j0 = tc(pts, cen, tan, rad)
     r1, _ = ext.point_term(pts, cen, tan, rad)
     r2, _, i2 = ext.point_term_pruned(pts, cen, tan, rad, prev)
+    r3, _, i3, frac = ext.point_term_groups(pts, cen, tan, rad, perm, gstart)
     empty = torch.compile(lambda p, c, t, r: (p.sum() + c.sum(), t.sum() + r.sum()), dynamic=False, fullgraph=True,
                           options=opts)
     empty(pts, cen, tan, rad)
     rows = {"inductor: point_residuals_t + jvp, compiled": lambda: tc(pts, cen, tan, rad),
             "C++, dense": lambda: ext.point_term(pts, cen, tan, rad),
             "C++, pruned by the previous correspondence": lambda: ext.point_term_pruned(pts, cen, tan, rad, prev),
+            "C++, pruned by the parts' bounding spheres": lambda: ext.point_term_groups(pts, cen, tan, rad, perm, gstart),
             "(a near-empty compiled call with the same inputs)": lambda: empty(pts, cen, tan, rad)}
     times = {k: min(_median_us(f) for _ in range(2)) for k, f in rows.items()}
     print(f"proto_point_term: {os.cpu_count()} cores, torch {torch.__version__}, 1 thread, {S} points x {K} spheres x "
@@ -172,7 +274,8 @@ def main() -> int:
     print(f"residuals agree with inductor's to {float((r1 - r0).abs().max()):.1e} mm (dense), "
           f"{float((r2 - r0).abs().max()):.1e} mm (pruned); pruned picks the table's sphere in "
           f"{100 * float((i2 == truth).float().mean()):.2f}% of pairs; the previous correspondence differs in "
-          f"{100 * float((prev != truth).float().mean()):.1f}%")
+          f"{100 * float((prev != truth).float().mean()):.1f}%; the parts' bounds pick it in "
+          f"{100 * float((i3 == truth).float().mean()):.2f}% and still evaluate {100 * float(frac):.0f}% of the pairs")
     return 0
 
 
