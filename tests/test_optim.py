@@ -156,6 +156,33 @@ def test_evaluate_matches_the_cost_and_the_kinematics(model, frames, compiled):
         opt.evaluate(obs, torch.full((1, 26), float("nan")))
 
 
+def test_compiled_calls_raise_the_recompile_limit_in_any_thread(model, frames, monkeypatch):
+    """Every compiled variant of the frame is one code object to dynamo, whose recompile limit (8) is
+    thread-local config: the benchmark's ninth variant, compiled in Tracker.track(pipelined=True)'s
+    worker thread, failed with FailOnRecompileLimitHit.  The limit the frame function runs under, called
+    from a fresh thread (the frame itself replaced by a recorder: no compile needed to see it)."""
+    import threading
+
+    from torchhand.optim import icp_pso
+
+    seen = []
+
+    def recorder(x, v, pbest_x, pbest_e, params, r1, r2, fr, const):
+        seen.append(torch._dynamo.config.recompile_limit)
+        g = params.shape[0]
+        return x, torch.zeros(g), torch.zeros(g, x.shape[0])
+
+    monkeypatch.setattr(icp_pso, "_frame_fn", lambda *a: recorder)
+    theta, obs = frames[0]
+    opt = Optimizer(model, OptimConfig(compile=True, generations=2, particles=4))
+    init = init_particles(model, theta, 4, torch.Generator().manual_seed(0))
+    t = threading.Thread(target=lambda: (seen.append(torch._dynamo.config.recompile_limit),
+                                         opt(obs, init, torch.Generator().manual_seed(0))))
+    t.start()
+    t.join()
+    assert seen[1] >= 64  # a new thread starts at dynamo's default (seen[0], 8 in torch 2.13); the call raises it
+
+
 def test_refresh_must_divide_the_steps():
     with pytest.raises(ValueError, match="refresh_every must divide"):
         OptimConfig(icp_steps=10, refresh_every=3)

@@ -188,8 +188,9 @@ class Tracker:
         GIL), with torch on one intra-op thread so the two stages share the two cores without
         oversubscribing them.  Two things differ from ``step``: frame t+1's forearm cut comes from the
         pose of frame t-1 (the latest known when it is prepared), and the point sampling draws from its
-        own generator (seed + 1), so the poses are as good but not identical.  Measured in
-        benchmarks/README.md.
+        own generator (seed + 1), so the poses are as good but not identical.  torch.compile guards on
+        the thread count, so the first pipelined frame after sequential ones compiles the optimizer
+        again (once per configuration).  Measured in benchmarks/README.md.
         """
         if not pipelined:
             for depth in frames:

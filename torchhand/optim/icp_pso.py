@@ -277,12 +277,21 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     if fn is None:
         fn = _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
         if cfg.compile:
-            # every key compiles the same code object (``run``), and dynamo counts recompilations per code
-            # object (limit 8): a benchmark sweeping particle and point counts would hit it
-            torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 64)
             fn = torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
         _COMPILED[key] = fn
     return fn
+
+
+def _make_room_for_recompiles() -> None:
+    """Called before every compiled frame or evaluation, in the calling thread.  Every key of ``_COMPILED``
+    compiles the same code object (``run``, ``evaluate``) and dynamo counts compilations per code object
+    (limit 8; torch's thread count adds one per variant, as dynamo guards on it), so a benchmark sweeping
+    particle and point counts, or presets tracked in both ``step`` and ``pipelined`` mode, would hit it.
+    Dynamo's config is thread-local (torch 2.13): raised once at compile time, the limit was the default 8
+    again in ``Tracker.track(pipelined=True)``'s worker thread.  (A ``config.patch`` per call costs ~1 ms;
+    this check ~1 us.)"""
+    if torch._dynamo.config.recompile_limit < 64:
+        torch._dynamo.config.recompile_limit = 64
 
 
 def _evaluate_fn(scale: float, compiled: bool, shape: tuple):
@@ -337,6 +346,8 @@ class Optimizer:
         theta_t = theta.to(dtype).T.contiguous()
         fn = _evaluate_fn(self.model.scale, self.config.compile,
                           (tuple(theta_t.shape), tuple(fr.points_t.shape), tuple(fr.depth.shape)))
+        if self.config.compile:
+            _make_room_for_recompiles()
         terms, joints_t = fn(theta_t, fr, self.const)
         return terms.T.contiguous(), joints_t.permute(2, 1, 0).contiguous()
 
@@ -364,5 +375,7 @@ class Optimizer:
         pbest_e = torch.full((n,), math.inf, dtype=x.dtype)
         run = _frame_fn(self.model.scale, self.config, (tuple(params.shape), tuple(fr.points_t.shape),
                                                         tuple(fr.depth.shape), x.dtype))
+        if self.config.compile:
+            _make_room_for_recompiles()
         x, trace_cost, trace_pose = run(x, torch.zeros_like(x), x.clone(), pbest_e, params, r1, r2, fr, self.const)
         return OptimResult(trace_pose[-1].clone(), trace_cost[-1].clone(), trace_cost, trace_pose, x.T.contiguous())
