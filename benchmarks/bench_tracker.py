@@ -161,11 +161,15 @@ def main(argv=None) -> int:
     # end to end, wall clock: sequential steps against the pipelined loop, with the paper's correspondence
     # search every ICP step and once per generation (OptimConfig.refresh_every)
     # (and configs/fast.yaml: 24 particles x 10 generations)
+    # (and configs/realtime.yaml: the paper's settings with refresh_every 10 and 14 generations)
     out["variants"] = {}
-    fast = replace(TrackerConfig.load("fast.yaml"), scale=1.1)
-    fast = replace(fast, optim=replace(fast.optim, compile=run_cfg.optim.compile))
-    for name, vbase in (("paper", run_cfg), ("fast.yaml", fast)):
-        for refresh in (1, 10):
+    presets = {}
+    for name in ("fast.yaml", "realtime.yaml"):
+        cfg = replace(TrackerConfig.load(name), scale=1.1)
+        presets[name] = replace(cfg, optim=replace(cfg.optim, compile=run_cfg.optim.compile))
+    for name, vbase, refreshes in (("paper", run_cfg, (1, 10)), ("fast.yaml", presets["fast.yaml"], (1, 10)),
+                                   ("realtime.yaml", presets["realtime.yaml"], (10,))):
+        for refresh in refreshes:
             vcfg = replace(vbase, optim=replace(vbase.optim, refresh_every=refresh))
             for pipelined in (False, True):
                 fps, err = _throughput(vcfg, depths, joints, poses, pipelined, repeats=1 if a.quick else 3)

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
@@ -109,6 +111,10 @@ def test_presets_load():
     acc = TrackerConfig.load("accurate.yaml")
     assert (acc.optim.subset_size, acc.optim.elitist, acc.init_from_last, acc.spheres) == (3, True, True,
                                                                                            "spheres_visible.yaml")
+    # realtime.yaml: the paper's settings but the two the README's speed and accuracy rows are for
+    rt = TrackerConfig.load("realtime.yaml")
+    assert (rt.optim.generations, rt.optim.refresh_every) == (14, 10)
+    assert replace(rt, optim=replace(rt.optim, generations=20, refresh_every=1)) == paper
     with pytest.raises(ValueError, match="unknown setting"):
         TrackerConfig.load({"optim": {"particle": 3}})
     # a sphere table named by file in configs/hand/: the tracker's model carries it

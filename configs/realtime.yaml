@@ -1,0 +1,22 @@
+# The paper's tracker within a 25 FPS budget on two CPU cores: everything as paper.yaml except two
+# settings the speed needs (README, "Speed"; benchmarks/README.md):
+# - the point-to-sphere correspondences are searched once per generation instead of at every ICP step
+#   (refresh_every: 10; the paper does not say how often), which removes 9 of every 11 nearest-sphere
+#   tables, half of the optimizer's time;
+# - 14 generations instead of 20.
+# Accuracy, subject 1 at scale 1.1: one-frame protocol 9.85 mm / 63.3% (paper.yaml 9.99 / 62.8%);
+# tracking, four seeds, 23.15 mm (sd 3.44; paper.yaml 23.12, sd 3.88).
+scale: 1.0
+camera: msra
+finger_init: true
+init_fraction: 0.25
+observation:
+  num_samples: 256
+optim:
+  method: icp-pso
+  particles: 32
+  generations: 14
+  icp_steps: 10
+  clusters: 4
+  refresh_every: 10
+  compile: true    # one compiled call per frame (~30 s to compile once); false runs eagerly, ~75x slower
