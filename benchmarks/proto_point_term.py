@@ -19,181 +19,175 @@ import torch
 
 SRC = r"""
 #include <torch/extension.h>
+#include <algorithm>
 #include <cmath>
 #include <limits>
-#include <algorithm>
 #include <vector>
+
+// Layouts as on the hot path: points P (3, S), centres C and tangents T (3, K, N), radii R (K); particles
+// innermost, so every loop over n is one vectorised pass.  best/bk: each particle's best surface distance
+// and sphere so far; ties go to the lower sphere index.
+static inline void scan_sphere(int k, float rk, const float* cx, const float* cy, const float* cz, float px, float py,
+                               float pz, int N, float* best, int* bk) {
+  #pragma GCC ivdep
+  for (int n = 0; n < N; ++n) {
+    float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
+    float e = std::fabs(std::sqrt(dx * dx + dy * dy + dz * dz) - rk);
+    bool lt = (e < best[n]) | ((e == best[n]) & (k < bk[n]));
+    best[n] = lt ? e : best[n];
+    bk[n] = lt ? k : bk[n];
+  }
+}
+
+// residual |d - r| of point s at each particle's chosen sphere and its derivative along the tangent
+static inline void finish_row(int s, int N, int KN, float px, float py, float pz, const float* c, const float* t,
+                              const float* rad, const int* bk, float* ro, float* jo, int* io) {
+  #pragma GCC ivdep
+  for (int n = 0; n < N; ++n) {
+    const int o = bk[n] * N + n;
+    float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
+    float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
+    float e = d - rad[bk[n]];
+    float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
+    ro[s * N + n] = std::fabs(e);
+    jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
+    io[s * N + n] = bk[n];
+  }
+}
+
+struct Out {
+  torch::Tensor r, J, idx;
+  float *ro, *jo;
+  int* io;
+  Out(int S, int N, const torch::Tensor& like)
+      : r(torch::empty({S, N}, like.options())), J(torch::empty({S, N}, like.options())),
+        idx(torch::empty({S, N}, torch::dtype(torch::kInt32))), ro(r.data_ptr<float>()), jo(J.data_ptr<float>()),
+        io(idx.data_ptr<int>()) {}
+};
+
+// (b) dense: every sphere for every point
 std::vector<torch::Tensor> point_term(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R) {
-  const int S = P.size(1), K = C.size(1), N = C.size(2);
-  auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
+  const int S = P.size(1), K = C.size(1), N = C.size(2), KN = K * N;
   const float *p = P.data_ptr<float>(), *c = C.data_ptr<float>(), *t = T.data_ptr<float>(), *rad = R.data_ptr<float>();
-  float *ro = r.data_ptr<float>(), *jo = J.data_ptr<float>();
-  const int KN = K * N;
-  alignas(64) float best[64]; alignas(64) int bk[64];
+  Out out(S, N, C);
+  alignas(64) float best[64];
+  alignas(64) int bk[64];
   for (int s = 0; s < S; ++s) {
     const float px = p[s], py = p[S + s], pz = p[2 * S + s];
-    for (int n = 0; n < N; ++n) { best[n] = std::numeric_limits<float>::infinity(); bk[n] = 0; }
-    for (int k = 0; k < K; ++k) {
-      const float rk = rad[k];
-      const float *cx = c + k * N, *cy = c + KN + k * N, *cz = c + 2 * KN + k * N;
-      #pragma GCC ivdep
-      for (int n = 0; n < N; ++n) {
-        float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
-        float d = std::sqrt(dx * dx + dy * dy + dz * dz);
-        float e = std::fabs(d - rk);
-        bool lt = e < best[n];
-        best[n] = lt ? e : best[n];
-        bk[n] = lt ? k : bk[n];
-      }
-    }
-    #pragma GCC ivdep
-    for (int n = 0; n < N; ++n) {
-      const int o = bk[n] * N + n;
-      float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
-      float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
-      float e = d - rad[bk[n]];
-      float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
-      ro[s * N + n] = std::fabs(e);
-      jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
-    }
+    std::fill(best, best + N, std::numeric_limits<float>::infinity());
+    std::fill(bk, bk + N, 0);
+    for (int k = 0; k < K; ++k) scan_sphere(k, rad[k], c + k * N, c + KN + k * N, c + 2 * KN + k * N, px, py, pz, N, best, bk);
+    finish_row(s, N, KN, px, py, pz, c, t, rad, bk, out.ro, out.jo, out.io);
   }
-  return {r, J};
+  return {out.r, out.J, out.idx};
 }
-std::vector<torch::Tensor> point_term_pruned(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R, torch::Tensor prev) {
-  const int S = P.size(1), K = C.size(1), N = C.size(2);
-  auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
-  auto idx = torch::empty({S, N}, prev.options());
+
+// (c) pruned by the previous correspondence: start from its distance; a sphere can only win where
+// rk - best < d < rk + best, tested on d^2 for every particle before any square root
+std::vector<torch::Tensor> point_term_pruned(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R,
+                                             torch::Tensor prev) {
+  const int S = P.size(1), K = C.size(1), N = C.size(2), KN = K * N;
   const float *p = P.data_ptr<float>(), *c = C.data_ptr<float>(), *t = T.data_ptr<float>(), *rad = R.data_ptr<float>();
-  const int *pv = prev.data_ptr<int>();
-  float *ro = r.data_ptr<float>(), *jo = J.data_ptr<float>(); int *io = idx.data_ptr<int>();
-  const int KN = K * N;
-  alignas(64) float best[64]; alignas(64) int bk[64]; alignas(64) float lo2[64]; alignas(64) float hi2[64];
-  long skipped = 0, total = 0;
+  const int* pv = prev.data_ptr<int>();
+  Out out(S, N, C);
+  alignas(64) float best[64];
+  alignas(64) int bk[64];
   for (int s = 0; s < S; ++s) {
     const float px = p[s], py = p[S + s], pz = p[2 * S + s];
     float bmax = 0.f;
     for (int n = 0; n < N; ++n) {
       const int k = pv[s * N + n], o = k * N + n;
       float dx = px - c[o], dy = py - c[KN + o], dz = pz - c[2 * KN + o];
-      best[n] = std::fabs(std::sqrt(dx * dx + dy * dy + dz * dz) - rad[k]); bk[n] = k;
+      best[n] = std::fabs(std::sqrt(dx * dx + dy * dy + dz * dz) - rad[k]);
+      bk[n] = k;
       bmax = std::max(bmax, best[n]);
     }
     for (int k = 0; k < K; ++k) {
       const float rk = rad[k];
       const float *cx = c + k * N, *cy = c + KN + k * N, *cz = c + 2 * KN + k * N;
-      // a sphere can only win where rk - best < d < rk + best: test every lane on d^2 first
-      const float lo = std::max(rk - bmax, 0.f), hi = rk + bmax;
-      const float lo2s = lo * lo, hi2s = hi * hi;
+      const float lo = std::max(rk - bmax, 0.f), hi = rk + bmax, lo2 = lo * lo, hi2 = hi * hi;
       bool any = false;
       #pragma GCC ivdep
       for (int n = 0; n < N; ++n) {
         float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
         float d2 = dx * dx + dy * dy + dz * dz;
-        any |= (d2 > lo2s) & (d2 < hi2s);
+        any |= (d2 > lo2) & (d2 < hi2);
       }
-      if (!any) continue;
-      #pragma GCC ivdep
-      for (int n = 0; n < N; ++n) {
-        float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
-        float d = std::sqrt(dx * dx + dy * dy + dz * dz);
-        float e = std::fabs(d - rk);
-        bool lt = (e < best[n]) | ((e == best[n]) & (k < bk[n]));
-        best[n] = lt ? e : best[n];
-        bk[n] = lt ? k : bk[n];
-      }
+      if (any) scan_sphere(k, rk, cx, cy, cz, px, py, pz, N, best, bk);
     }
-    #pragma GCC ivdep
-    for (int n = 0; n < N; ++n) {
-      const int o = bk[n] * N + n;
-      float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
-      float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
-      float e = d - rad[bk[n]];
-      float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
-      ro[s * N + n] = std::fabs(e);
-      jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
-      io[s * N + n] = bk[n];
-    }
+    finish_row(s, N, KN, px, py, pz, c, t, rad, bk, out.ro, out.jo, out.io);
   }
-  return {r, J, idx};
+  return {out.r, out.J, out.idx};
 }
-// groups: gstart (G+1) offsets into spheres sorted by group (sphere order = perm)
+
+// (d) pruned by bounding spheres of the hand's parts: perm lists the spheres part by part, gstart (G + 1)
+// where each part starts; a part is skipped when every particle's point is farther from its bound than its
+// best so far (outside the bound, every member's surface is at least that far)
 std::vector<torch::Tensor> point_term_groups(torch::Tensor P, torch::Tensor C, torch::Tensor T, torch::Tensor R,
                                              torch::Tensor perm_t, torch::Tensor gstart_t) {
-  const int S = P.size(1), K = C.size(1), N = C.size(2), G = gstart_t.size(0) - 1;
-  auto r = torch::empty({S, N}, C.options()), J = torch::empty({S, N}, C.options());
-  auto idx = torch::empty({S, N}, torch::dtype(torch::kInt32));
+  const int S = P.size(1), K = C.size(1), N = C.size(2), KN = K * N, G = gstart_t.size(0) - 1;
   const float *p = P.data_ptr<float>(), *c = C.data_ptr<float>(), *t = T.data_ptr<float>(), *rad = R.data_ptr<float>();
   const int *perm = perm_t.data_ptr<int>(), *gs = gstart_t.data_ptr<int>();
-  float *ro = r.data_ptr<float>(), *jo = J.data_ptr<float>(); int *io = idx.data_ptr<int>();
-  const int KN = K * N;
-  // bounding sphere of every group, per particle
+  Out out(S, N, C);
   std::vector<float> gc(3 * G * N), gr(G * N);
   for (int g = 0; g < G; ++g) {
     const int m = gs[g + 1] - gs[g];
     for (int n = 0; n < N; ++n) {
       float sx = 0, sy = 0, sz = 0;
-      for (int q = gs[g]; q < gs[g + 1]; ++q) { int k = perm[q]; sx += c[k*N+n]; sy += c[KN+k*N+n]; sz += c[2*KN+k*N+n]; }
+      for (int q = gs[g]; q < gs[g + 1]; ++q) {
+        const int o = perm[q] * N + n;
+        sx += c[o]; sy += c[KN + o]; sz += c[2 * KN + o];
+      }
       sx /= m; sy /= m; sz /= m;
       float rr = 0;
-      for (int q = gs[g]; q < gs[g + 1]; ++q) { int k = perm[q];
-        float dx = c[k*N+n]-sx, dy = c[KN+k*N+n]-sy, dz = c[2*KN+k*N+n]-sz;
-        rr = std::max(rr, std::sqrt(dx*dx+dy*dy+dz*dz) + rad[k]); }
-      gc[(0*G+g)*N+n] = sx; gc[(1*G+g)*N+n] = sy; gc[(2*G+g)*N+n] = sz; gr[g*N+n] = rr * 1.0001f + 1e-4f;
+      for (int q = gs[g]; q < gs[g + 1]; ++q) {
+        const int o = perm[q] * N + n;
+        float dx = c[o] - sx, dy = c[KN + o] - sy, dz = c[2 * KN + o] - sz;
+        rr = std::max(rr, std::sqrt(dx * dx + dy * dy + dz * dz) + rad[perm[q]]);
+      }
+      gc[g * N + n] = sx; gc[(G + g) * N + n] = sy; gc[(2 * G + g) * N + n] = sz;
+      gr[g * N + n] = rr * 1.0001f + 1e-4f;  // a little slack: the bound must not cut by rounding
     }
   }
-  alignas(64) float best[64]; alignas(64) int bk[64]; alignas(64) float lb[16][64];
+  alignas(64) float best[64];
+  alignas(64) int bk[64];
+  std::vector<float> lb(G * N), lbmin(G);
+  std::vector<int> order(G);
   long evaluated = 0;
   for (int s = 0; s < S; ++s) {
     const float px = p[s], py = p[S + s], pz = p[2 * S + s];
-    for (int n = 0; n < N; ++n) { best[n] = std::numeric_limits<float>::infinity(); bk[n] = 0; }
-    float lbmin[16];
+    std::fill(best, best + N, std::numeric_limits<float>::infinity());
+    std::fill(bk, bk + N, 0);
     for (int g = 0; g < G; ++g) {
       float mn = std::numeric_limits<float>::infinity();
-      #pragma GCC ivdep
       for (int n = 0; n < N; ++n) {
-        float dx = px - gc[(0*G+g)*N+n], dy = py - gc[(1*G+g)*N+n], dz = pz - gc[(2*G+g)*N+n];
-        float v = std::sqrt(dx*dx+dy*dy+dz*dz) - gr[g*N+n];
-        lb[g][n] = v; mn = std::min(mn, v);
+        float dx = px - gc[g * N + n], dy = py - gc[(G + g) * N + n], dz = pz - gc[(2 * G + g) * N + n];
+        lb[g * N + n] = std::sqrt(dx * dx + dy * dy + dz * dz) - gr[g * N + n];
+        mn = std::min(mn, lb[g * N + n]);
       }
       lbmin[g] = mn;
+      order[g] = g;
     }
-    int order[16]; for (int g = 0; g < G; ++g) order[g] = g;
-    std::sort(order, order + G, [&](int a, int b) { return lbmin[a] < lbmin[b]; });
-    for (int oi = 0; oi < G; ++oi) {
-      const int g = order[oi];
+    std::sort(order.begin(), order.end(), [&](int a, int b) { return lbmin[a] < lbmin[b]; });
+    for (int g : order) {
       bool need = false;
-      for (int n = 0; n < N; ++n) need |= lb[g][n] < best[n];
+      for (int n = 0; n < N; ++n) need |= lb[g * N + n] < best[n];
       if (!need) continue;
       for (int q = gs[g]; q < gs[g + 1]; ++q) {
-        const int k = perm[q]; const float rk = rad[k];
-        const float *cx = c + k * N, *cy = c + KN + k * N, *cz = c + 2 * KN + k * N;
+        const int k = perm[q];
+        scan_sphere(k, rad[k], c + k * N, c + KN + k * N, c + 2 * KN + k * N, px, py, pz, N, best, bk);
         evaluated += N;
-        #pragma GCC ivdep
-        for (int n = 0; n < N; ++n) {
-          float dx = px - cx[n], dy = py - cy[n], dz = pz - cz[n];
-          float e = std::fabs(std::sqrt(dx * dx + dy * dy + dz * dz) - rk);
-          bool lt = (e < best[n]) | ((e == best[n]) & (k < bk[n]));
-          best[n] = lt ? e : best[n]; bk[n] = lt ? k : bk[n];
-        }
       }
     }
-    #pragma GCC ivdep
-    for (int n = 0; n < N; ++n) {
-      const int o = bk[n] * N + n;
-      float dx = c[o] - px, dy = c[KN + o] - py, dz = c[2 * KN + o] - pz;
-      float d = std::sqrt(std::max(dx * dx + dy * dy + dz * dz, 1e-12f));
-      float e = d - rad[bk[n]];
-      float sg = e > 0.f ? 1.f : (e < 0.f ? -1.f : 0.f);
-      ro[s * N + n] = std::fabs(e);
-      jo[s * N + n] = sg * (dx * t[o] + dy * t[KN + o] + dz * t[2 * KN + o]) / d;
-      io[s * N + n] = bk[n];
-    }
+    finish_row(s, N, KN, px, py, pz, c, t, rad, bk, out.ro, out.jo, out.io);
   }
   auto frac = torch::full({1}, (float)evaluated / ((float)S * K * N));
-  return {r, J, idx, frac};
+  return {out.r, out.J, out.idx, frac};
 }
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
-  m.def("point_term", &point_term); m.def("point_term_pruned", &point_term_pruned);
+  m.def("point_term", &point_term);
+  m.def("point_term_pruned", &point_term_pruned);
   m.def("point_term_groups", &point_term_groups);
 }
 """
@@ -254,7 +248,7 @@ def main() -> int:
     opts = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536}
     tc = torch.compile(torch_term, dynamic=False, fullgraph=True, options=opts)
     r0, j0 = tc(pts, cen, tan, rad)
-    r1, _ = ext.point_term(pts, cen, tan, rad)
+    r1, _, _ = ext.point_term(pts, cen, tan, rad)
     r2, _, i2 = ext.point_term_pruned(pts, cen, tan, rad, prev)
     r3, _, i3, frac = ext.point_term_groups(pts, cen, tan, rad, perm, gstart)
     empty = torch.compile(lambda p, c, t, r: (p.sum() + c.sum(), t.sum() + r.sum()), dynamic=False, fullgraph=True,
