@@ -163,12 +163,11 @@ def main(argv=None) -> int:
     # (and configs/fast.yaml: 24 particles x 10 generations)
     # (and configs/realtime.yaml: the paper's settings with refresh_every 10 and 14 generations)
     out["variants"] = {}
-    presets = {}
-    for name in ("fast.yaml", "realtime.yaml"):
+    variants = [("paper", run_cfg, (1, 10))]
+    for name, refreshes in (("fast.yaml", (1, 10)), ("realtime.yaml", (10,))):
         cfg = replace(TrackerConfig.load(name), scale=1.1)
-        presets[name] = replace(cfg, optim=replace(cfg.optim, compile=run_cfg.optim.compile))
-    for name, vbase, refreshes in (("paper", run_cfg, (1, 10)), ("fast.yaml", presets["fast.yaml"], (1, 10)),
-                                   ("realtime.yaml", presets["realtime.yaml"], (10,))):
+        variants.append((name, replace(cfg, optim=replace(cfg.optim, compile=run_cfg.optim.compile)), refreshes))
+    for name, vbase, refreshes in variants:
         for refresh in refreshes:
             vcfg = replace(vbase, optim=replace(vbase.optim, refresh_every=refresh))
             for pipelined in (False, True):

@@ -127,19 +127,27 @@ class _Frame(NamedTuple):
                    obs.dist_mm.to(dtype).contiguous(), obs.intrinsics.to(dtype))
 
 
+def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None):
+    """Residual terms (point (S, N), silhouette (48, N), collision (P, N)) and joints_t (3, 21, N) at t (26, N);
+    idx (S, N): fixed correspondences (default: nearest spheres)."""
+    centers_t, joints_t = fk_channels(t, const.fk, scale)
+    r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
+                         const.sqrt_w, const.pairs, idx)
+    return r, joints_t
+
+
+def _compile(fn):
+    """``torch.compile`` as every hot-path function here is compiled: one static graph, inductor options
+    of ``_OPTIONS``."""
+    return torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
+
+
 def _make_steps(scale: float, cfg: OptimConfig):
     """The two units of a generation as pure functions of tensors (``scale`` and the settings are baked
     in): ``icp_step`` (one partial Gauss-Newton step on all particles with the personal-best update) and
     ``finish`` (evaluate, update bests, k-means, PSO move).  State is particles last: x, v, pbest_x (26, N)."""
     k, move = cfg.k, cfg.method != "icp"
     kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
-
-    def energy_terms(t, fr: _Frame, const: _Constants, idx=None):
-        """Residual terms and joints at t; idx (S, N): fixed correspondences (default: nearest spheres)."""
-        centers_t, joints_t = fk_channels(t, const.fk, scale)
-        r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
-                             const.sqrt_w, const.pairs, idx)
-        return r, joints_t
 
     def nearest(t, fr: _Frame, const: _Constants):
         centers_t, _ = fk_channels(t.detach(), const.fk, scale)
@@ -149,18 +157,18 @@ def _make_steps(scale: float, cfg: OptimConfig):
         """idx (S, N): correspondences to use (default: found at x).  With stale ones e_in is an upper
         bound of the energy at x (the nearest sphere minimises each point's residual)."""
         if subset == 1:
-            fn = lambda t: energy_terms(t, fr, const, idx)[0]
+            fn = lambda t: _energy_terms(t, fr, const, scale, idx)[0]
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
         else:
             x_new, e_in = gauss_newton_subset_step_t(
-                lambda t, i: energy_terms(t, fr, const, i)[0],
+                lambda t, i: _energy_terms(t, fr, const, scale, i)[0],
                 (lambda t: nearest(t, fr, const)) if idx is None else (lambda t: idx), x, param,
                 const.max_step, const.lower, const.upper)
         better = e_in < pbest_e
         return x_new, torch.where(better, x, pbest_x), torch.where(better, e_in, pbest_e)
 
     def finish(x, v, pbest_x, pbest_e, r1, r2, fr: _Frame, const: _Constants):
-        r, joints_t = energy_terms(x, fr, const)
+        r, joints_t = _energy_terms(x, fr, const, scale)
         e = sum((a * a).sum(0) for a in r)
         better = e < pbest_e
         pbest_x = torch.where(better, x, pbest_x)
@@ -277,7 +285,7 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     if fn is None:
         fn = _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
         if cfg.compile:
-            fn = torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
+            fn = _compile(fn)
         _COMPILED[key] = fn
     return fn
 
@@ -301,12 +309,9 @@ def _evaluate_fn(scale: float, compiled: bool, shape: tuple):
     fn = _COMPILED.get(key)
     if fn is None:
         def evaluate(theta_t, fr: _Frame, const: _Constants):
-            centers_t, joints_t = fk_channels(theta_t, const.fk, scale)
-            r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
-                                 const.sqrt_w, const.pairs)
+            r, joints_t = _energy_terms(theta_t, fr, const, scale)
             return torch.stack([(a * a).sum(0) for a in r]), joints_t
-        fn = torch.compile(evaluate, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None) if compiled \
-            else evaluate
+        fn = _compile(evaluate) if compiled else evaluate
         _COMPILED[key] = fn
     return fn
 
