@@ -274,18 +274,19 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float):
     ids = np.full((h + 2, w + 2), -1, dtype=np.int32)
     flat = np.flatnonzero(m)
     n = flat.size
-    vv, uu = flat // w + 1, flat % w + 1
-    ids[vv, uu] = np.arange(n, dtype=np.int32)
-    nv, nu = vv[:, None] + _STEPS[:, 0], uu[:, None] + _STEPS[:, 1]  # (n, 8) padded coordinates
-    nb = ids[nv, nu]
+    # flat indices into the padded grid: one take per neighbour array instead of 2-D fancy indexing
+    fp = flat + (flat // w) * 2 + (w + 3)  # (v + 1) (w + 2) + (u + 1)
+    ids.flat[fp] = np.arange(n, dtype=np.int32)
+    nbr = fp[:, None] + (_STEPS[:, 0] * (w + 2) + _STEPS[:, 1])  # (n, 8)
+    nb = ids.ravel().take(nbr)
     ok = nb >= 0
-    zp = np.pad(grid.depth, 1)
-    z = zp[vv, uu][:, None]
-    zn = zp[nv, nu]
+    zp = np.pad(grid.depth, 1).ravel()
+    z = zp.take(fp)[:, None]
+    zn = zp.take(nbr)
     if surface:
         ok &= np.abs(zn - z) <= jump_mm
-        pp = np.pad(grid.points, ((1, 1), (1, 1), (0, 0)))
-        wt = np.linalg.norm(pp[nv, nu] - pp[vv, uu][:, None], axis=-1)
+        pp = np.pad(grid.points, ((1, 1), (1, 1), (0, 0))).reshape(-1, 3)
+        wt = np.linalg.norm(pp[nbr] - pp[fp][:, None], axis=-1)
     else:  # the pixel step in mm at the pair's depth (the paper's mask geodesic)
         step = np.hypot(_STEPS[:, 0], _STEPS[:, 1]) / (2.0 * grid.camera.fx)
         wt = step * (z + zn)
@@ -301,9 +302,8 @@ def _geodesic(g, src: int, limit: float = np.inf) -> np.ndarray:
     return dijkstra(g, directed=True, indices=src, limit=limit)
 
 
-def _pca_direction(p: np.ndarray, towards: np.ndarray) -> np.ndarray:
-    """Principal axis of points p (K, 3), signed to point along ``towards`` (3,)."""
-    q = p - p.mean(0)
+def _pca_direction(q: np.ndarray, towards: np.ndarray) -> np.ndarray:
+    """Principal axis of centred points q (K, 3), signed to point along ``towards`` (3,)."""
     _, vecs = np.linalg.eigh(q.T @ q)
     d = vecs[:, -1]
     return d if d @ towards >= 0 else -d
@@ -331,11 +331,17 @@ def _tip_joint(surface_tip: np.ndarray, direction: np.ndarray, cfg: FingerConfig
 
 
 # --- XY fingers -------------------------------------------------------------------------------------------
-def _grow_segment(gk: np.ndarray, area: np.ndarray, cfg: FingerConfig) -> tuple[float, bool]:
+def _growth_reach(cfg: FingerConfig) -> float:
+    """The farthest geodesic distance (mm) ``_grow_segment`` reads."""
+    return (cfg.max_grow + cfg.band) * cfg.finger_length_mm + 1.0
+
+
+def _grow_segment(gk: np.ndarray, area: np.ndarray, cfg: FingerConfig, known: float = np.inf):
     """Grow a segment from a tip over its geodesic map gk (n,) mm; area (n,) mm^2 per pixel.
 
     Returns (cut, stopped): the segment is gk < cut (mm); stopped is False if it stayed thin up to the
-    growth limit (then it is no finger).
+    growth limit (then it is no finger).  ``known``: gk is exact below this distance and inf beyond (a
+    Dijkstra run with that limit); returns None when the answer depends on distances beyond it.
     """
     L, W = cfg.finger_length_mm, cfg.finger_width_mm
     step = 1.0  # mm per bin
@@ -348,10 +354,14 @@ def _grow_segment(gk: np.ndarray, area: np.ndarray, cfg: FingerConfig) -> tuple[
     r = np.arange(nband, nb + 1)
     width_at = (cum[r] - cum[r - nband]) / (nband * step)
     over = np.flatnonzero(width_at > cfg.stop_width * W)
+    # width_at[r] counts the pixels with gk < r step: exact while r step <= known
+    end = r[over[0]] * step if over.size else nb * step
+    if end > known:
+        return None
     if over.size == 0:
         return cfg.max_grow * L, False
     # the window [r - band, r] first turns too wide shortly after its front end passes the base
-    return float(r[over[0]] * step - 0.3 * band), True
+    return float(end - 0.3 * band), True
 
 
 def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
@@ -377,17 +387,24 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
         if G[p] < cfg.min_protrusion * L or len(out) == 5:
             break
         extremal.append(p)
-        # beyond max(G) a new source cannot lower G, and growth never looks past max_grow * L + band
-        gk = _geodesic(g, p, limit=max(G[p], (cfg.max_grow + cfg.band) * L) + 1.0)
+        # beyond max(G) = G[p] a new source cannot lower G, so the map is searched that far first (40%
+        # of a full search on a typical hand); the growth reads up to _growth_reach, and the search is
+        # extended only when the segment has not stopped within G[p]
+        known = float(G[p]) + 1.0
+        gk = _geodesic(g, p, limit=known)
         np.minimum(G, gk, out=G)
         if taken[p]:
             continue
-        cut, stopped = _grow_segment(gk, area, cfg)
+        grown = _grow_segment(gk, area, cfg, known)
+        if grown is None:
+            gk = _geodesic(g, p, limit=max(known, _growth_reach(cfg)))
+            grown = _grow_segment(gk, area, cfg)
+        cut, stopped = grown
         cand = np.flatnonzero(gk < cut)
         if not stopped or cand.size < 4:
             continue
         claimed = taken[cand]
-        if claimed.mean() > cfg.max_overlap:
+        if np.count_nonzero(claimed) / cand.size > cfg.max_overlap:
             continue
         # pixels an earlier finger claimed stay with it (its front may have leaked into this finger)
         idx = cand[~claimed]
@@ -395,16 +412,18 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
             continue
         tip_px = idx[gk[idx] < cfg.tip_window_mm]
         sp = pts[idx]
-        direction = _pca_direction(sp, pts[p] - sp.mean(0))
+        mu = sp.mean(0)
+        off = sp - mu
+        direction = _pca_direction(off, pts[p] - mu)
         # a front that leaked sideways into a touching neighbour leaves a blob off the finger's axis
-        off = sp - sp.mean(0)
         along = off @ direction
         keep = (off * off).sum(1) - along * along <= trim2
         if not keep.all():
             idx, sp = idx[keep], sp[keep]
             if idx.size < 4:
                 continue
-            direction = _pca_direction(sp, pts[p] - sp.mean(0))
+            mu = sp.mean(0)
+            direction = _pca_direction(sp - mu, pts[p] - mu)
         g_seg = gk[idx]
         length = float(g_seg.max())
         cap = min(0.5 * W, 0.5 * length)  # the rounded tip is narrower than the finger

@@ -229,18 +229,14 @@ def enumerate_assignments(tips: np.ndarray, centre: np.ndarray, cycle: list[int]
     return out
 
 
+# skew(v).reshape(9) = v @ _SKEW_BASIS: one matmul instead of assembling nine components (17 -> 3 us)
+_SKEW_BASIS = np.zeros((3, 9))
+_SKEW_BASIS[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]
+
+
 def _skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) with skew(v) @ w = v x w."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    o = np.zeros_like(x)
-    return np.stack([o, -z, y, z, o, -x, -y, x, o], axis=-1).reshape(*v.shape, 3)
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b over the last axis, broadcasting (np.cross spends ~20 us per call moving axes)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    return (v @ _SKEW_BASIS).reshape(*v.shape, 3)
 
 
 def _exp_so3(w: np.ndarray) -> np.ndarray:
@@ -285,7 +281,7 @@ class _Problem:
         """Pose (B, ...) -> (Eq. 5 (B,) mm, Eq. 5 + prior (B,), state for ``normal_equations``)."""
         tips, dirs, normal, aux = self.kin.forward(R, t, ang)
         rt, rd = tips - self.t_obs, dirs - self.d_obs
-        rn = _cross(normal, self.n_obs)
+        rn = normal @ self.skew_n_obs  # normal x n_obs
         norms = np.linalg.norm(np.concatenate([rt, rd, rn[:, None]], 1), axis=-1)  # (B, 11): tips, chords, sin
         # tips stay mm; a chord c is the angle 2 asin(c / 2), a cross-product norm the angle asin(|x|)
         terms = np.concatenate([norms[:, :5], np.arcsin(np.minimum(norms[:, 5:] * self._HALF, 1.0)) * self._TWO], 1)
@@ -309,8 +305,8 @@ class _Problem:
         Jrot_n = (self.skew_n_obs @ _skew(normal)) * w_n[..., None]  # d(n x n_obs) = skew(n_obs) skew(n) dw
         # finger columns: rotation about the abduction / flexion axis
         lever = np.stack([tips - base, dirs], 2)  # (B, 5, 2, 3)
-        Jf = _cross(axes[:, :, None], lever[:, :, :, None])  # (B, 5, [tip, dir], [abd, flex], 3)
-        Jf = Jf.swapaxes(-1, -2) * np.stack([w_t, w_d], 2)[..., None, None]  # (B, 5, 2, 3, 2)
+        # axis x lever = -skew(lever) @ axis, for both axes at once: (B, 5, [tip, dir], 3, [abd, flex])
+        Jf = (_skew(lever) @ axes[:, :, None].swapaxes(-1, -2)) * -np.stack([w_t, w_d], 2)[..., None, None]
         J = self.J0.copy()
         J[:, :15, :3] *= np.repeat(w_t, 3, axis=1)[..., None]
         J[:, :30, 3:6] = Jrot.reshape(B, 30, 3)
@@ -377,7 +373,7 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
     d_obs[rows, A] = dirs
     active[rows, A] = True
     R, t = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg)
-    lo, hi = _free_limits(model)
+    lo, hi = kin.free_limits
     ang = np.clip(np.zeros((B, 2 * _NF)), lo, hi)
     prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
     if assignments is None and cfg.max_solved is not None and B > cfg.max_solved:
@@ -387,10 +383,10 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
     t1 = time.perf_counter()
     R, t, ang, e = _levenberg_marquardt(prob, R, t, ang, lo, hi, cfg)
     t2 = time.perf_counter()
-    q = torch.from_numpy(np.concatenate([t, _matrix_to_euler_xyz(R), ang], 1))
-    theta = _full_theta(model, q, torch.from_numpy(active), cfg, last)
+    q = np.concatenate([t, _matrix_to_euler_xyz(R), ang], 1)
+    theta = _full_theta(kin, q, active, cfg, last)
     order = np.argsort(e, kind="stable").tolist()
-    return InitHypotheses(theta[order].float(), torch.from_numpy(e[order]).float(), [hyps[i][0] for i in order],
+    return InitHypotheses(torch.from_numpy(theta[order]).float(), torch.from_numpy(e[order]).float(), [hyps[i][0] for i in order],
                           [hyps[i][1] for i in order],
                           {"start": (t1 - t0) * 1e3, "solve": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3})
 
@@ -437,6 +433,14 @@ def _kinematics(model) -> StraightFingerKinematics:
         c, tips = kin.palm_centre, kin.rest_joints[[4, 8, 12, 16, 20]]
         # palm facing the camera, the fingers' image angles round the palm centre give the cyclic order
         kin.cycle = np.argsort(np.arctan2(tips[:, 1] - c[1], tips[:, 0] - c[0])).tolist()
+        # joint limits and column maps for _full_theta and the solver (float64, like the solver)
+        lim = model.limits.detach().to(torch.float64).numpy()
+        kin.limits = lim[:, 0], lim[:, 1]
+        kin.free = _FREE.numpy()
+        kin.free_limits = lim[kin.free[6:], 0], lim[kin.free[6:], 1]
+        starts = np.array([finger_slice(f).start for f in FINGERS])
+        kin.finger_cols = (starts[:, None] + np.arange(4)).reshape(-1)  # (20,) finger-major
+        kin.curl_cols = starts[None] + np.arange(1, 4)[:, None]  # (3, 5): flexion, pip, dip of each finger
         per_model[float(model.scale)] = kin
     return kin
 
@@ -452,12 +456,6 @@ def _palm_points(obs, fingers) -> np.ndarray:
     z = depth[v, u].astype(np.float64)
     cam = obs.camera
     return np.stack([(u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z], axis=1)
-
-
-def _free_limits(model):
-    """(10,) lower and upper limits of the free finger angles (numpy float64)."""
-    lim = model.limits.detach().to(torch.float64).numpy()[_FREE[6:].numpy()]
-    return lim[:, 0], lim[:, 1]
 
 
 def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -492,7 +490,7 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
     e, best, state = prob.evaluate(R, t, ang)
     A, g = prob.normal_equations(state)
     diag_idx = np.arange(16)
-    for _ in range(cfg.iters):
+    for it in range(cfg.iters):
         M = A.copy()
         # undetected fingers leave zero columns: the 1e-6 keeps the system regular
         M[:, diag_idx, diag_idx] += lam * A[:, diag_idx, diag_idx] + 1e-6 * lam
@@ -501,30 +499,30 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
         tc = t + delta[:, :3]
         ac = np.minimum(np.maximum(ang + delta[:, 6:], lo), hi)
         ce, ctot, cstate = prob.evaluate(Rc, tc, ac)
-        Ac, gc = prob.normal_equations(cstate)
         ok = ctot < best
         ok1, ok2 = ok[:, None], ok[:, None, None]
         R, t, ang = np.where(ok2, Rc, R), np.where(ok1, tc, t), np.where(ok1, ac, ang)
         best, e = np.where(ok, ctot, best), np.where(ok, ce, e)
+        if it == cfg.iters - 1:
+            break  # the last step's system would go unused
+        Ac, gc = prob.normal_equations(cstate)
         A, g = np.where(ok2, Ac, A), np.where(ok1, gc, g)
         lam = np.clip(np.where(ok1, lam * 0.3, lam * 10.0), 1e-7, 1e7)
     return R, t, ang, e
 
 
-def _full_theta(model, q: torch.Tensor, active: torch.Tensor, cfg: InitConfig,
-                last: torch.Tensor | None = None) -> torch.Tensor:
-    """q (B, 16) + detected mask (B, 5) -> theta (B, 26): straight detected fingers, undetected ones
-    curled or, given ``last`` (26,) flat, at its angles."""
-    B = q.shape[0]
-    lim = model.limits.to(q.dtype)
-    theta = torch.zeros(B, NUM_DOF, dtype=q.dtype)
-    theta[:, _FREE] = q
-    for i, f in enumerate(FINGERS):
-        sl = finger_slice(f)
-        hi = lim[sl, 1]
-        if last is not None:
-            other = last[sl].to(q.dtype)
-        else:
-            other = torch.tensor([0.0, cfg.curl[0] * hi[1], cfg.curl[1] * hi[2], cfg.curl[2] * hi[3]], dtype=q.dtype)
-        theta[:, sl] = torch.where(active[:, i, None], theta[:, sl], other)
-    return model.clamp(theta)
+def _full_theta(kin: StraightFingerKinematics, q: np.ndarray, active: np.ndarray, cfg: InitConfig,
+                last: torch.Tensor | None = None) -> np.ndarray:
+    """q (B, 16) + detected mask (B, 5) -> theta (B, 26), float64: straight detected fingers, undetected
+    ones curled or, given ``last`` (26,), at its angles; clamped into the joint limits."""
+    lo, hi = kin.limits
+    if last is not None:
+        other = last.detach().to(torch.float64).numpy()
+    else:
+        other = np.zeros(NUM_DOF)
+        other[kin.curl_cols] = np.asarray(cfg.curl)[:, None] * hi[kin.curl_cols]
+    theta = np.zeros((q.shape[0], NUM_DOF))
+    theta[:, kin.free] = q
+    keep = np.ones(theta.shape, dtype=bool)
+    keep[:, kin.finger_cols] = np.repeat(active, 4, axis=1)
+    return np.clip(np.where(keep, theta, other), lo, hi)
