@@ -127,15 +127,16 @@ def _nearest_component(d: np.ndarray, cfg: ObservationConfig) -> tuple[np.ndarra
     whole ring finger lost in 6 of 30 open-hand sphere renders), so the tracker instead cuts the forearm
     with a plane across the wrist of its last pose (``observe(cut=...)``)."""
     valid = d > 0
-    n_valid = int(valid.sum())
+    n_valid = int(np.count_nonzero(valid))
     if n_valid < cfg.min_area_px:
         return None, "no depth in the frame" if n_valid == 0 else f"only {n_valid} pixels have depth"
     vals = d[valid]
     k = min(cfg.near_quantile_px, vals.size - 1)
     near = float(np.partition(vals, k)[k])
-    band = (valid & (d <= near + cfg.band_mm)).astype(np.uint8)
+    band = valid & (d <= near + cfg.band_mm)
     # label only the band's bounding box (components cannot leave it): ~2x less work on a typical frame
     rows, cols = np.flatnonzero(band.any(1)), np.flatnonzero(band.any(0))
+    band = band.view(np.uint8)
     r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
     sub_d = d[r0:r1, c0:c1]
     n, labels, stats, _ = cv2.connectedComponentsWithStats(band[r0:r1, c0:c1], connectivity=8)
@@ -197,7 +198,7 @@ def _apply_cut(d: np.ndarray, camera: Camera, normal, point) -> np.ndarray:
     a = (np.arange(w) - camera.cx) / camera.fx * n[0]
     b = (np.arange(h) - camera.cy) / camera.fy * n[1] + n[2]
     drop = d * (b[:, None] + a[None, :]) > float(p0 @ n)
-    return np.where(drop & (d > 0), np.float32(0.0), d)
+    return np.where(drop, np.float32(0.0), d)  # missing pixels are 0 either way
 
 
 def _full_frame_distance(dist_crop: torch.Tensor, box, camera: Camera, mm_per_px: float) -> torch.Tensor:
@@ -208,12 +209,21 @@ def _full_frame_distance(dist_crop: torch.Tensor, box, camera: Camera, mm_per_px
     two-thread versions stall for a scheduler quantum when the other core is busy (the optimizer's, in
     pipelined tracking)."""
     u0, v0, u1, v1 = box
-    out = np.pad(dist_crop.numpy(), ((v0, camera.height - v1), (u0, camera.width - u1)), mode="edge")
     u = np.arange(camera.width)
     v = np.arange(camera.height)
     du = (u - u.clip(u0, u1 - 1)).astype(np.float32)
     dv = (v - v.clip(v0, v1 - 1)).astype(np.float32)
-    out += np.sqrt(dv[:, None] ** 2 + du[None, :] ** 2)
+    # edge padding by slices (np.pad's edge mode: 34 vs 10 us); the outer sum then an in-place root (the
+    # broadcast expression allocates three full frames: 135 vs 50 us)
+    crop = dist_crop.numpy()
+    out = np.empty((camera.height, camera.width), np.float32)
+    out[v0:v1, u0:u1] = crop
+    out[v0:v1, :u0] = crop[:, :1]
+    out[v0:v1, u1:] = crop[:, -1:]
+    out[:v0] = out[v0]
+    out[v1:] = out[v1 - 1]
+    ring = np.add.outer(dv * dv, du * du)
+    out += np.sqrt(ring, out=ring)
     out *= np.float32(mm_per_px)
     return torch.from_numpy(out)
 
