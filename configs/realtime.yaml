@@ -1,11 +1,12 @@
-# The paper's tracker within a 25 FPS budget on two CPU cores: everything as paper.yaml except two
+# The paper's tracker cut to a 25 FPS budget on two CPU cores: everything as paper.yaml except two
 # settings the speed needs (README, "Speed"; benchmarks/README.md):
 # - the point-to-sphere correspondences are searched once per generation instead of at every ICP step
 #   (refresh_every: 10; the paper does not say how often), which removes 9 of every 11 nearest-sphere
 #   tables, half of the optimizer's time;
 # - 14 generations instead of 20.
-# Accuracy, subject 1 at scale 1.1: one-frame protocol 9.85 mm / 63.3% (paper.yaml 9.99 / 62.8%);
-# tracking, four seeds, 23.15 mm (sd 3.44; paper.yaml 23.12, sd 3.88).
+# Accuracy, subject 1 at scale 1.1: one-frame protocol 9.85 mm / 63.3% (paper.yaml 9.99 / 62.8%), but
+# tracking (Table 2, thirty seeds) 23.51 mm against paper.yaml's 21.05: 2.5 mm worse, mostly from the
+# fewer generations.
 scale: 1.0
 camera: msra
 finger_init: true

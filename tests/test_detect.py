@@ -11,7 +11,8 @@ import torch
 from torchhand.baselines.sphere_render import render_spheres
 from torchhand.detect import (FingerConfig, InitConfig, StraightFingerKinematics, detect_fingers,
                               init_from_fingers, init_hypotheses, reference_finger)
-from torchhand.detect.fingers import _densest_sector_fraction
+from torchhand.detect.fingers import (_densest_sector_fraction, _downsample, _geodesic, _graph, _grow_segment,
+                                      _growth_reach)
 from torchhand.detect.init_pose import _FREE, _kinematics, enumerate_assignments
 from torchhand.eval.metrics import joint_error
 from torchhand.model.hand import HandModel
@@ -128,6 +129,29 @@ def test_reference_finger_defaults_follow_the_model():
     assert d.finger_width_mm == pytest.approx(width, rel=0.1)
     big = FingerConfig.from_model(HandModel(scale=1.1))
     assert big.finger_length_mm == pytest.approx(1.1 * length, rel=1e-4)
+
+
+def test_segment_growth_on_a_truncated_geodesic_map_is_exact_or_asks_for_more(open_frames, cfg):
+    """The XY rounds search each geodesic map only as far as they must (``known``); the growth must then
+    either give exactly what the full map gives or return None (and the caller searches further)."""
+    rng = np.random.default_rng(0)
+    answered = refused = 0
+    for obs, _ in open_frames[:8]:
+        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
+        g, _, flat = _graph(grid, False, cfg.depth_jump_mm)
+        z = grid.points.reshape(-1, 3)[flat, 2]
+        area = (z / grid.camera.fx) * (z / grid.camera.fy)
+        for src in rng.choice(flat.size, 6, replace=False):
+            full = _grow_segment(_geodesic(g, int(src), limit=_growth_reach(cfg)), area, cfg)
+            for known in (5.0, 10.0, 15.0, 40.0, 70.0, 100.0):
+                got = _grow_segment(_geodesic(g, int(src), limit=known), area, cfg, known)
+                if got is None:
+                    refused += 1
+                else:
+                    answered += 1
+                    assert got == full
+    # both branches ran (measured: 204 answered, 84 refused)
+    assert answered > 50 and refused > 20
 
 
 def test_densest_sector_fraction():
