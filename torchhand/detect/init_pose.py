@@ -386,8 +386,8 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
     q = np.concatenate([t, _matrix_to_euler_xyz(R), ang], 1)
     theta = _full_theta(kin, q, active, cfg, last)
     order = np.argsort(e, kind="stable").tolist()
-    return InitHypotheses(torch.from_numpy(theta[order]).float(), torch.from_numpy(e[order]).float(), [hyps[i][0] for i in order],
-                          [hyps[i][1] for i in order],
+    return InitHypotheses(torch.from_numpy(theta[order]).float(), torch.from_numpy(e[order]).float(),
+                          [hyps[i][0] for i in order], [hyps[i][1] for i in order],
                           {"start": (t1 - t0) * 1e3, "solve": (t2 - t1) * 1e3, "total": (t2 - t0) * 1e3})
 
 
