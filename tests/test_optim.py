@@ -160,7 +160,8 @@ def test_compiled_calls_raise_the_recompile_limit_in_any_thread(model, frames, m
     """Every compiled variant of the frame is one code object to dynamo, whose recompile limit (8) is
     thread-local config: the benchmark's ninth variant, compiled in Tracker.track(pipelined=True)'s
     worker thread, failed with FailOnRecompileLimitHit.  The limit the frame function runs under, called
-    from a fresh thread (the frame itself replaced by a recorder: no compile needed to see it)."""
+    from a fresh thread (the frame replaced by a recorder and torch.compile by the identity: no compile
+    needed to see it, and the wrapping the optimizer's compiled functions get is the one tested)."""
     import threading
 
     from torchhand.optim import icp_pso
@@ -172,7 +173,9 @@ def test_compiled_calls_raise_the_recompile_limit_in_any_thread(model, frames, m
         g = params.shape[0]
         return x, torch.zeros(g), torch.zeros(g, x.shape[0])
 
-    monkeypatch.setattr(icp_pso, "_frame_fn", lambda *a: recorder)
+    monkeypatch.setattr(icp_pso, "_make_frame", lambda *a: recorder)
+    monkeypatch.setattr(icp_pso, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
     theta, obs = frames[0]
     opt = Optimizer(model, OptimConfig(compile=True, generations=2, particles=4))
     init = init_particles(model, theta, 4, torch.Generator().manual_seed(0))

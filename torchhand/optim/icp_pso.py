@@ -138,8 +138,14 @@ def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None):
 
 def _compile(fn):
     """``torch.compile`` as every hot-path function here is compiled: one static graph, inductor options
-    of ``_OPTIONS``."""
-    return torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
+    of ``_OPTIONS``; every call first makes room for recompiles in the calling thread."""
+    compiled = torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
+
+    def call(*args):
+        _make_room_for_recompiles()
+        return compiled(*args)
+
+    return call
 
 
 def _make_steps(scale: float, cfg: OptimConfig):
@@ -291,7 +297,7 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
 
 
 def _make_room_for_recompiles() -> None:
-    """Called before every compiled frame or evaluation, in the calling thread.  Every key of ``_COMPILED``
+    """Called before every compiled frame or evaluation (``_compile``), in the calling thread.  Every key of ``_COMPILED``
     compiles the same code object (``run``, ``evaluate``) and dynamo counts compilations per code object
     (limit 8; torch's thread count adds one per variant, as dynamo guards on it), so a benchmark sweeping
     particle and point counts, or presets tracked in both ``step`` and ``pipelined`` mode, would hit it.
@@ -351,8 +357,6 @@ class Optimizer:
         theta_t = theta.to(dtype).T.contiguous()
         fn = _evaluate_fn(self.model.scale, self.config.compile,
                           (tuple(theta_t.shape), tuple(fr.points_t.shape), tuple(fr.depth.shape)))
-        if self.config.compile:
-            _make_room_for_recompiles()
         terms, joints_t = fn(theta_t, fr, self.const)
         return terms.T.contiguous(), joints_t.permute(2, 1, 0).contiguous()
 
@@ -380,7 +384,5 @@ class Optimizer:
         pbest_e = torch.full((n,), math.inf, dtype=x.dtype)
         run = _frame_fn(self.model.scale, self.config, (tuple(params.shape), tuple(fr.points_t.shape),
                                                         tuple(fr.depth.shape), x.dtype))
-        if self.config.compile:
-            _make_room_for_recompiles()
         x, trace_cost, trace_pose = run(x, torch.zeros_like(x), x.clone(), pbest_e, params, r1, r2, fr, self.const)
         return OptimResult(trace_pose[-1].clone(), trace_cost[-1].clone(), trace_cost, trace_pose, x.T.contiguous())
