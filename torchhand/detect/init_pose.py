@@ -149,6 +149,14 @@ class StraightFingerKinematics:
         self.palm_radius = float(model.radii[:16].mean())
         rest = self.forward(np.eye(3)[None], np.zeros((1, 3)), np.zeros((1, 2 * _NF)))
         self.rest_tips, self.rest_dirs = rest[0][0], rest[1][0]  # (5, 3) each, open hand, hand frame
+        # joint limits and column maps for _full_theta and the solver (float64, like the solver)
+        lim = f64(model.limits)
+        self.limits = lim[:, 0], lim[:, 1]
+        self.free = _FREE.numpy()
+        self.free_limits = lim[self.free[6:], 0], lim[self.free[6:], 1]
+        starts = np.array([finger_slice(f).start for f in FINGERS])
+        self.finger_cols = (starts[:, None] + np.arange(4)).reshape(-1)  # (20,) finger-major
+        self.curl_cols = starts[None] + np.arange(1, 4)[:, None]  # (3, 5): flexion, pip, dip of each finger
 
     def __call__(self, q: torch.Tensor):
         R = euler_xyz_to_matrix(q[:, 3:6].to(torch.float64)).numpy()
@@ -433,14 +441,6 @@ def _kinematics(model) -> StraightFingerKinematics:
         c, tips = kin.palm_centre, kin.rest_joints[[4, 8, 12, 16, 20]]
         # palm facing the camera, the fingers' image angles round the palm centre give the cyclic order
         kin.cycle = np.argsort(np.arctan2(tips[:, 1] - c[1], tips[:, 0] - c[0])).tolist()
-        # joint limits and column maps for _full_theta and the solver (float64, like the solver)
-        lim = model.limits.detach().to(torch.float64).numpy()
-        kin.limits = lim[:, 0], lim[:, 1]
-        kin.free = _FREE.numpy()
-        kin.free_limits = lim[kin.free[6:], 0], lim[kin.free[6:], 1]
-        starts = np.array([finger_slice(f).start for f in FINGERS])
-        kin.finger_cols = (starts[:, None] + np.arange(4)).reshape(-1)  # (20,) finger-major
-        kin.curl_cols = starts[None] + np.arange(1, 4)[:, None]  # (3, 5): flexion, pip, dip of each finger
         per_model[float(model.scale)] = kin
     return kin
 
