@@ -381,3 +381,71 @@ def test_init_rejects_bad_settings(model, open_frames, cfg):
         init_hypotheses(model, obs_, det, last=torch.zeros(25))
     with pytest.raises(ValueError, match="max_solved"):
         InitConfig(max_solved=0)
+    with pytest.raises(ValueError, match="backend"):
+        InitConfig(backend="cuda")
+
+
+def _random_problems(model, B, seed):
+    """B random Eq. 5 problems: targets from straight-finger poses, 1-5 detected fingers each, and a start
+    perturbed from the true pose (rotation up to ~0.3 rad, 20 mm, finger angles anywhere in range)."""
+    from torchhand.detect.init_pose import _exp_so3, _Problem
+
+    kin = _kinematics(model)
+    rng = np.random.default_rng(seed)
+    lo, hi = kin.free_limits
+    R = _exp_so3(rng.normal(0, 0.5, (B, 3)))
+    t = rng.normal(0, 30, (B, 3)) + [0, 0, 350]
+    ang = rng.uniform(lo, hi, (B, 10))
+    tips, dirs, _, _ = kin.forward(R, t, ang)
+    active = np.zeros((B, 5), bool)
+    for b in range(B):
+        active[b, rng.choice(5, rng.integers(1, 6), replace=False)] = True
+    t_obs = np.where(active[..., None], tips + rng.normal(0, 2, tips.shape), 0.0)
+    d_obs = np.where(active[..., None], dirs, 0.0)
+    n_obs = kin.forward(R[:1], t[:1], ang[:1])[2][0]
+    prob = _Problem(kin, t_obs, d_obs, active, n_obs, InitConfig())
+    start = (_exp_so3(rng.normal(0, 0.15, (B, 3))) @ R, t + rng.normal(0, 10, (B, 3)), rng.uniform(lo, hi, (B, 10)))
+    return kin, prob, start
+
+
+def test_compiled_solver_matches_the_numpy_reference(model, open_frames, cfg):
+    """The numba solver (the default) and the numpy one are the same maths in a different order of float64
+    operations: on 200 random problems (1-5 fingers, starts off the truth) the refined poses and costs
+    agree to 1e-7 (measured: at most 4e-12; the poses are mm and rad, 4 LM iterations of 16-unknown systems
+    whose active part is well conditioned), and the ranking of the starts to 1e-9.  End to end, on the
+    24 open-hand frames, every hypothesis, the float32 outputs are equal (measured: bitwise)."""
+    from torchhand.detect.init_pose import _levenberg_marquardt
+
+    kin, prob, (R, t, ang) = _random_problems(model, 200, seed=3)
+    lo, hi = kin.free_limits
+    out = {}
+    for backend in ("numpy", "numba"):
+        prob.backend = backend
+        out[backend] = _levenberg_marquardt(prob, R.copy(), t.copy(), ang.copy(), lo, hi, InitConfig())
+        out[backend + " costs"] = prob.costs(R, t, ang)
+    for a, b in zip(out["numpy"], out["numba"]):
+        assert np.abs(a - b).max() < 1e-7
+    assert np.abs(out["numpy costs"] - out["numba costs"]).max() < 1e-9
+    # the start: palm frame (3,000 points) and the rigid fits (Kabsch there, Horn's quaternion here)
+    from torchhand.detect import _init_kernel as K
+    from torchhand.detect.init_pose import _exp_so3, _kabsch, _palm_frame
+
+    rng = np.random.default_rng(4)
+    pts = (rng.normal(0, 1, (3000, 3)) * [40, 30, 4]) @ _exp_so3(rng.normal(0, 0.4, (1, 3)))[0].T + [0, 0, 350]
+    for a, b in zip(_palm_frame(pts), K.palm_frame(pts)):
+        assert np.abs(a - b).max() < 1e-9
+    src = rng.normal(0, 40, (60, 12, 3))
+    dst = src @ _exp_so3(rng.normal(0, 1.0, (60, 3))).swapaxes(1, 2) + rng.normal(0, 50, (60, 1, 3))
+    dst = dst + rng.normal(0, 3, dst.shape)
+    R_np = _kabsch(src, dst)
+    R_nb, t_nb = K.rigid_fit(src, dst)
+    assert np.abs(R_np - R_nb).max() < 1e-9
+    assert np.abs((dst - src @ R_np.swapaxes(1, 2)).mean(1) - t_nb).max() < 1e-7
+    # the solve did something: the costs fell from the starts'
+    assert np.median(out["numba"][3]) < 0.5 * np.median(out["numba costs"])
+    for obs_, _ in open_frames:
+        det = detect_fingers(obs_, cfg)
+        h = {be: init_hypotheses(model, obs_, det, InitConfig(max_solved=None, backend=be)) for be in ("numpy", "numba")}
+        assert h["numpy"].assignments == h["numba"].assignments
+        assert torch.allclose(h["numpy"].thetas, h["numba"].thetas, atol=1e-5)
+        assert torch.allclose(h["numpy"].costs, h["numba"].costs, atol=1e-4)

@@ -29,13 +29,16 @@ Not in the paper, whose initialization has no last pose; see TrackerConfig.init_
 The kinematics of straight fingers is short (one rotation pair per finger), so it is evaluated here from
 the model's own buffers instead of the full 48-sphere forward pass; a test holds the two together.
 
-The solver runs in numpy, float64.  Its arrays are tiny (at most 60 hypotheses x 43 residuals x 16
-unknowns), so it is bound by the per-operation overhead, which is several times lower in numpy than in
-torch.  Measured on 30 frames of the synthetic subject-1 sequence, one run: 8.0 ms per frame with the
-same solver in torch, 4.9 ms in numpy, identical poses; torch.compile of the torch solver took 46 s to
-compile and ran slower than eager (8.5 ms).  Solving only the 8 best starts instead of all: on the 120
-subject-1 frames with >= 2 trusted fingers, median 4.35 -> 2.87 ms per frame, the same winner in 82%,
-best-of-4 seed 6-joint error 25.4 -> 24.2 mm (one run, three repeats).
+The solver is float64.  Its arrays are tiny (at most 60 hypotheses x 43 residuals x 16 unknowns), so
+array code is bound by the per-operation overhead: 8.0 ms per frame in torch, 4.9 ms in numpy (30 frames
+of the synthetic subject-1 sequence, one run, identical poses; torch.compile of the torch solver took
+46 s to compile and ran slower than eager, 8.5 ms).  Solving only the 8 best starts instead of all: on
+the 120 subject-1 frames with >= 2 trusted fingers, median 4.35 -> 2.87 ms per frame, the same winner in
+82%, best-of-4 seed 6-joint error 25.4 -> 24.2 mm (one run, three repeats).  By default the palm frame,
+the rigid starts, their ranking and the Levenberg-Marquardt solve run as numba-compiled loops
+(``_init_kernel``, ``InitConfig.backend``): on the 30-frame clip 2.0 -> 0.8 ms alone and about 2.7 ->
+1.5 ms in the tracker, the same float32 poses on every frame.  The numpy functions here stay as the
+reference they are tested against.
 """
 from __future__ import annotations
 
@@ -78,6 +81,10 @@ class InitConfig:
     finger_length_mm: length of the segment used to anchor each finger's direction in the rigid start.
     single_thread: run torch with one intra-op thread during the solve (restored after); see
         ``_single_thread``.  Turn off if other Python threads use torch at the same time.
+    backend: "numba" runs the ranking of the starts and the Levenberg-Marquardt solve as compiled loops
+        (``_init_kernel``; the first call in a new environment compiles them, a few seconds, then they
+        are cached on disk); "numpy" is the reference solver, the same maths in array operations (a test
+        holds the two together to 1e-9).
     """
 
     w_dir: float = 20.0
@@ -91,10 +98,13 @@ class InitConfig:
     max_solved: int | None = 8
     finger_length_mm: float = 40.0
     single_thread: bool = True
+    backend: str = "numba"
 
     def __post_init__(self):
         if self.max_solved is not None and self.max_solved < 1:
             raise ValueError(f"max_solved must be None (all) or at least 1, got {self.max_solved}")
+        if self.backend not in ("numba", "numpy"):
+            raise ValueError(f"backend must be 'numba' or 'numpy', got {self.backend!r}")
 
 
 @dataclass
@@ -157,6 +167,16 @@ class StraightFingerKinematics:
         starts = np.array([finger_slice(f).start for f in FINGERS])
         self.finger_cols = (starts[:, None] + np.arange(4)).reshape(-1)  # (20,) finger-major
         self.curl_cols = starts[None] + np.arange(1, 4)[:, None]  # (3, 5): flexion, pip, dip of each finger
+        self._kernel_geometry = None
+
+    @property
+    def kernel_geometry(self) -> tuple:
+        """These buffers as the compiled solver reads them (``_init_kernel.kinematics_arrays``)."""
+        if self._kernel_geometry is None:
+            from ._init_kernel import kinematics_arrays
+
+            self._kernel_geometry = kinematics_arrays(self)
+        return self._kernel_geometry
 
     def __call__(self, q: torch.Tensor):
         R = euler_xyz_to_matrix(q[:, 3:6].to(torch.float64)).numpy()
@@ -272,18 +292,36 @@ class _Problem:
     def __init__(self, kin: StraightFingerKinematics, t_obs, d_obs, active, n_obs, cfg: InitConfig):
         self.kin = kin
         B = t_obs.shape[0]
-        self.t_obs, self.d_obs, self.n_obs = t_obs, d_obs, n_obs
+        self.t_obs, self.d_obs, self.n_obs = t_obs, d_obs, np.ascontiguousarray(n_obs)
         a = active.astype(np.float64)  # (B, 5)
         self.skew_n_obs = _skew(n_obs)
-        self.J0 = np.zeros((B, 43, 16))
-        self.J0[:, :15, :3] = np.tile(np.eye(3), (_NF, 1))
         self.w_prior_rows = math.sqrt(cfg.w_prior) * np.repeat(a, 2, axis=1)  # (B, 10)
-        self.J0[:, 33 + np.arange(10), 6 + np.arange(10)] = self.w_prior_rows
         self.eps = np.array([cfg.irls_eps_mm ** 2] * 5 + [cfg.irls_eps_rad ** 2] * 6)
         c = np.array([1.0] * 5 + [math.sqrt(cfg.w_dir)] * 5 + [math.sqrt(cfg.w_palm)])
         ones = np.ones((B, 1))
         self.c = c * np.concatenate([a, a, ones], 1)  # (B, 11) sqrt(weight) x active
         self.w_e = np.concatenate([a, cfg.w_dir * a, cfg.w_palm * ones], 1)  # (B, 11)
+        self._J0 = None
+        self.backend = cfg.backend
+
+    @property
+    def J0(self) -> np.ndarray:
+        """The constant part of the Jacobian (B, 43, 16): translation and prior rows (numpy solver only)."""
+        if self._J0 is None:
+            B = self.t_obs.shape[0]
+            self._J0 = np.zeros((B, 43, 16))
+            self._J0[:, :15, :3] = np.tile(np.eye(3), (_NF, 1))
+            self._J0[:, 33 + np.arange(10), 6 + np.arange(10)] = self.w_prior_rows
+        return self._J0
+
+    def costs(self, R, t, ang) -> np.ndarray:
+        """Eq. 5 (B,) alone; compiled (``_init_kernel``) unless ``numpy``."""
+        if self.backend == "numpy":
+            return self.evaluate(R, t, ang)[0]
+        from . import _init_kernel as K
+
+        return K.evaluate_batch(R, t, ang, self.t_obs, self.d_obs, self.n_obs, self.w_e, self.w_prior_rows,
+                                self.kin.kernel_geometry)
 
     def evaluate(self, R, t, ang):
         """Pose (B, ...) -> (Eq. 5 (B,) mm, Eq. 5 + prior (B,), state for ``normal_equations``)."""
@@ -362,7 +400,12 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
         palm_points = _palm_points(obs, fl)
     if len(palm_points) < 3:
         return None
-    centre, n_obs = _palm_frame(np.asarray(palm_points, dtype=np.float64))
+    if cfg.backend == "numba":
+        from ._init_kernel import palm_frame
+
+        centre, n_obs = palm_frame(np.ascontiguousarray(palm_points))
+    else:
+        centre, n_obs = _palm_frame(np.asarray(palm_points, dtype=np.float64))
     tips = np.stack([f.tip for f in fl]).astype(np.float64)
     dirs = np.stack([f.direction for f in fl]).astype(np.float64)
     if assignments is None:
@@ -385,7 +428,7 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
     ang = np.clip(np.zeros((B, 2 * _NF)), lo, hi)
     prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
     if assignments is None and cfg.max_solved is not None and B > cfg.max_solved:
-        keep = np.argsort(prob.evaluate(R, t, ang)[0], kind="stable")[: cfg.max_solved]
+        keep = np.argsort(prob.costs(R, t, ang), kind="stable")[: cfg.max_solved]
         hyps, active, R, t, ang = [hyps[i] for i in keep], active[keep], R[keep], t[keep], ang[keep]
         prob = _Problem(kin, t_obs[keep], d_obs[keep], active, n_obs, cfg)
     t1 = time.perf_counter()
@@ -473,6 +516,10 @@ def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tu
     src = np.concatenate([mt[A], mt[A] - L * md[A], pc[:, None], pn[:, None]], axis=1)  # (B, 2f + 2, 3)
     dst = np.broadcast_to(np.concatenate([tips, tips - L * dirs, centre[None], (centre + L * n_obs)[None]]),
                           src.shape)
+    if cfg.backend == "numba":
+        from ._init_kernel import rigid_fit
+
+        return rigid_fit(src, np.ascontiguousarray(dst))
     R = _kabsch(src, dst)
     t = (dst - src @ R.swapaxes(1, 2)).mean(1)
     return R, t
@@ -485,6 +532,13 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
     pass per iteration: the candidate's cost decides, per hypothesis, whether it replaces the current
     point; a rejected step is retried from the kept point with ten times the damping.
     """
+    if prob.backend == "numba":
+        from . import _init_kernel as K
+
+        R, t, ang = (np.ascontiguousarray(x, dtype=np.float64).copy() for x in (R, t, ang))
+        e = K.levenberg_marquardt(R, t, ang, lo, hi, prob.t_obs, prob.d_obs, prob.n_obs, prob.c, prob.w_e,
+                                  prob.w_prior_rows, prob.eps, prob.kin.kernel_geometry, cfg.iters, cfg.damping)
+        return R, t, ang, e
     B = R.shape[0]
     lam = np.full((B, 1), cfg.damping)
     e, best, state = prob.evaluate(R, t, ang)
