@@ -154,6 +154,40 @@ def test_segment_growth_on_a_truncated_geodesic_map_is_exact_or_asks_for_more(op
     assert answered > 50 and refused > 20
 
 
+def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
+    """``_geodesic`` (numba, indexed heap) against scipy's Dijkstra, which it replaced: equal to the last
+    bit on both metrics' graphs of real frames, from many sources, with and without a limit (the
+    minimum over settled neighbours does not depend on the heap or on ties), and on a random graph with
+    unreachable nodes and repeated weights (ties everywhere)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import dijkstra
+
+    checked = 0
+    for obs, _ in open_frames[:6]:
+        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
+        for surface in (False, True):
+            g, _, flat = _graph(grid, surface, cfg.depth_jump_mm)
+            for src in range(0, flat.size, max(flat.size // 15, 1)):
+                for limit in (np.inf, 20.0, 60.0):
+                    want = dijkstra(g, directed=True, indices=src, limit=limit)
+                    assert np.array_equal(_geodesic(g, src, limit), want)
+                    checked += 1
+    rng = np.random.default_rng(1)
+    n = 400
+    rows = rng.integers(0, n - 50, 3000)  # the last 50 nodes have no out-edges,
+    cols = rng.integers(0, n - 20, 3000)  # the last 20 no in-edges (unreachable)
+    w = rng.choice([0.5, 1.0, 1.5], 3000)
+    g = csr_matrix((w, (rows, cols)), shape=(n, n))
+    g.sum_duplicates()
+    g = csr_matrix((g.data, g.indices.astype(np.int32), g.indptr.astype(np.int32)), shape=(n, n))
+    for src in range(0, n, 20):
+        for limit in (np.inf, 2.0):
+            want = dijkstra(g, directed=True, indices=src, limit=limit)
+            assert np.array_equal(_geodesic(g, src, limit), want)
+            checked += 1
+    assert np.isinf(_geodesic(g, 0)).any() and checked > 300
+
+
 def test_densest_sector_fraction():
     ang = np.radians(np.array([10.0, 20.0, 30.0, 40.0, 200.0]))
     assert _densest_sector_fraction(np.cos(ang), np.sin(ang)) == pytest.approx(0.8)

@@ -18,7 +18,7 @@ Two detectors run on the hand region downsampled to 160x120 (from 320x240):
   angle).  A Z fill that grows into an XY segment is dropped.
 
 Geodesic distances are exact shortest paths on the 8-connected pixel graph of the mask
-(scipy.sparse.csgraph.dijkstra, ~0.1 ms for the ~1200 hand pixels at 160x120), with edge lengths in mm
+(Dijkstra, ~0.1 ms for the ~1200 hand pixels at 160x120; ``_geodesic``), with edge lengths in mm
 at the pixels' depth.  ``FingerConfig.geodesic = "surface"`` uses 3-D edge lengths and cuts edges at
 depth jumps instead (measured trade-off in FingerConfig).
 
@@ -34,10 +34,10 @@ import cv2
 import numpy as np
 import torch
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from ..model.layout import FINGERS
 from ..sensing.camera import Camera
+from ._geodesic_kernel import dijkstra as _dijkstra
 
 # Index finger of ``HandModel(scale=1.0)``: MCP->tip length at theta = 0 and twice the mean radius of its
 # six spheres (spheres refitted to the LibHand mesh).  ``FingerConfig.from_model`` measures them on any
@@ -298,8 +298,12 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float):
 
 
 def _geodesic(g, src: int, limit: float = np.inf) -> np.ndarray:
-    """(n,) geodesic distance (mm) from node ``src``; inf beyond ``limit`` or off its component."""
-    return dijkstra(g, directed=True, indices=src, limit=limit)
+    """(n,) geodesic distance (mm) from node ``src``; inf beyond ``limit`` or off its component.
+
+    scipy's ``dijkstra`` results, bitwise, from a compiled search (``_geodesic_kernel``): scipy's call
+    costs ~22 us before any work, and most of the detector's searches are short (limit 50 mm: 28 vs 7 us).
+    """
+    return _dijkstra(g.indptr, g.indices, g.data, int(src), float(limit))
 
 
 def _pca_direction(q: np.ndarray, towards: np.ndarray) -> np.ndarray:
