@@ -11,8 +11,8 @@ import torch
 from torchhand.baselines.sphere_render import render_spheres
 from torchhand.detect import (FingerConfig, InitConfig, StraightFingerKinematics, detect_fingers,
                               init_from_fingers, init_hypotheses, reference_finger)
-from torchhand.detect.fingers import (_densest_sector_fraction, _downsample, _geodesic, _graph, _grow_segment,
-                                      _growth_reach)
+from torchhand.detect.fingers import (_CSR, _densest_sector_fraction, _downsample, _geodesic, _graph,
+                                      _grow_segment, _growth_reach)
 from torchhand.detect.init_pose import _FREE, _kinematics, enumerate_assignments
 from torchhand.eval.metrics import joint_error
 from torchhand.model.hand import HandModel
@@ -167,9 +167,10 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
         grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
         for surface in (False, True):
             g, _, flat = _graph(grid, surface, cfg.depth_jump_mm)
+            sp = csr_matrix((g.data, g.indices, g.indptr), shape=(flat.size, flat.size))
             for src in range(0, flat.size, max(flat.size // 15, 1)):
                 for limit in (np.inf, 20.0, 60.0):
-                    want = dijkstra(g, directed=True, indices=src, limit=limit)
+                    want = dijkstra(sp, directed=True, indices=src, limit=limit)
                     assert np.array_equal(_geodesic(g, src, limit), want)
                     checked += 1
     rng = np.random.default_rng(1)
@@ -179,13 +180,13 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
     w = rng.choice([0.5, 1.0, 1.5], 3000)
     g = csr_matrix((w, (rows, cols)), shape=(n, n))
     g.sum_duplicates()
-    g = csr_matrix((g.data, g.indices.astype(np.int32), g.indptr.astype(np.int32)), shape=(n, n))
+    csr = _CSR(g.indptr.astype(np.int32), g.indices.astype(np.int32), g.data)
     for src in range(0, n, 20):
         for limit in (np.inf, 2.0):
             want = dijkstra(g, directed=True, indices=src, limit=limit)
-            assert np.array_equal(_geodesic(g, src, limit), want)
+            assert np.array_equal(_geodesic(csr, src, limit), want)
             checked += 1
-    assert np.isinf(_geodesic(g, 0)).any() and checked > 300
+    assert np.isinf(_geodesic(csr, 0)).any() and checked > 300
 
 
 def test_densest_sector_fraction():

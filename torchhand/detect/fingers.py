@@ -29,11 +29,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import cv2
 import numpy as np
 import torch
-from scipy.sparse import csr_matrix
 
 from ..model.layout import FINGERS
 from ..sensing.camera import Camera
@@ -262,12 +262,23 @@ def _downsample(depth: np.ndarray, camera: Camera, crop, k: int) -> _Grid:
 _STEPS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])  # (dv, du)
 
 
+class _CSR(NamedTuple):
+    """A directed graph in compressed sparse rows: node i's edges go to indices[indptr[i]:indptr[i+1]]
+    with lengths data[...] (as ``scipy.sparse.csr_matrix((data, indices, indptr))`` would hold them)."""
+
+    indptr: np.ndarray  # (n + 1,) int32
+    indices: np.ndarray  # (E,) int32
+    data: np.ndarray  # (E,) float64
+
+
 def _graph(grid: _Grid, surface: bool, jump_mm: float):
     """8-connected pixel graph of the mask, edge lengths in mm (3-D if ``surface``, else in the image
-    plane).  Returns (csr (n, n), node index (h, w) with -1 off the mask, flat pixel ids (n,)).
+    plane).  Returns (CSR arrays (``_CSR``: n nodes), node index (h, w) with -1 off the mask, flat pixel
+    ids (n,)).
 
-    Built row by row as CSR directly (every node lists its 8 neighbours in a fixed order), so scipy
-    neither sorts nor symmetrises; float64 data and int32 indices skip its per-call conversion copies.
+    Built row by row as CSR directly (every node lists its 8 neighbours in a fixed order): int32
+    indices, float64 lengths, as the compiled Dijkstra reads them.  No scipy matrix: its constructor's
+    checks cost ~50 us per frame and nothing here needs one.
     """
     m = grid.mask
     h, w = m.shape
@@ -293,11 +304,10 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float):
     data = wt[ok].astype(np.float64) + 1e-3  # csgraph drops explicit zeros
     indptr = np.zeros(n + 1, dtype=np.int32)
     np.cumsum(ok.sum(1), out=indptr[1:])
-    g = csr_matrix((data, nb[ok], indptr), shape=(n, n))
-    return g, ids[1:-1, 1:-1], flat
+    return _CSR(indptr, np.ascontiguousarray(nb[ok]), data), ids[1:-1, 1:-1], flat
 
 
-def _geodesic(g, src: int, limit: float = np.inf) -> np.ndarray:
+def _geodesic(g: _CSR, src: int, limit: float = np.inf) -> np.ndarray:
     """(n,) geodesic distance (mm) from node ``src``; inf beyond ``limit`` or off its component.
 
     scipy's ``dijkstra`` results, bitwise, from a compiled search (``_geodesic_kernel``): scipy's call
