@@ -110,3 +110,52 @@ def test_empty_frames_are_flagged(frame, reason):
 def test_bad_input_is_a_clear_error(frame, match):
     with pytest.raises(DepthInputError, match=match):
         observe(frame, Camera.msra())
+
+
+def test_compiled_frame_passes_equal_the_array_code_they_replace():
+    """observe's three compiled passes (sensing/_kernels.py) against the code they replaced, bitwise: the
+    exact distance transform against OpenCV's DIST_MASK_PRECISE with its squared distances snapped to
+    integers, on random blobs, thin lines, single pixels and a full mask; the wrist cut and the
+    full-frame extension of a crop's map against their numpy forms."""
+    import cv2
+
+    from torchhand.sensing import _kernels
+
+    rng = np.random.default_rng(0)
+    masks = []
+    for k in range(40):
+        h, w = rng.integers(20, 160, 2)
+        m = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), 1 + k % 5) > 0.5 + 0.02 * (k % 4)
+        masks.append(m)
+    one = np.zeros((50, 70), bool)
+    one[7, 60] = True
+    line = np.zeros((64, 64), bool)
+    line[np.arange(64), (np.arange(64) * 3) // 4] = True
+    masks += [one, line, np.ones((30, 40), bool)]
+    for m in masks:
+        if not m.any():
+            continue
+        cv = cv2.distanceTransform((~m).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        assert np.array_equal(_kernels.distance_to_mask(m), np.sqrt(np.rint(cv * cv)))
+
+    cam = Camera.msra()
+    d = (rng.random((cam.height, cam.width)) * 600).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] = 0.0
+    for normal, point in [((0.0, 0.8, 0.6), (10.0, 40.0, 400.0)), ((0.3, -0.9, 0.2), (0.0, 0.0, 300.0))]:
+        n = np.asarray(normal, np.float32).astype(np.float64)
+        p0 = np.asarray(point, np.float32).astype(np.float64)
+        a = (np.arange(cam.width) - cam.cx) / cam.fx * n[0]
+        b = (np.arange(cam.height) - cam.cy) / cam.fy * n[1] + n[2]
+        want = np.where(d * (b[:, None] + a[None, :]) > float(p0 @ n), np.float32(0.0), d)
+        got = _kernels.apply_cut(d.copy(), a, b, float(p0 @ n))
+        assert np.array_equal(got, want) and 0.1 < (got == 0).mean() < 0.9
+
+    for u0, v0, u1, v1 in [(40, 30, 190, 170), (0, 0, 120, 100), (200, 140, 320, 240)]:
+        crop = (rng.random((v1 - v0, u1 - u0)) * 30).astype(np.float32)
+        mm = 390.0 / cam.fx
+        du = (np.arange(cam.width) - np.arange(cam.width).clip(u0, u1 - 1)).astype(np.float32)
+        dv = (np.arange(cam.height) - np.arange(cam.height).clip(v0, v1 - 1)).astype(np.float32)
+        edge = crop[np.arange(cam.height).clip(v0, v1 - 1) - v0][:, np.arange(cam.width).clip(u0, u1 - 1) - u0]
+        want = (edge + np.sqrt(np.add.outer(dv * dv, du * du))) * np.float32(mm)
+        got = _kernels.full_frame_distance(crop, u0, v0, u1, v1, cam.height, cam.width, mm)
+        assert got.dtype == np.float32 and np.array_equal(got, want)

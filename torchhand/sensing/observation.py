@@ -17,6 +17,7 @@ import kornia
 import numpy as np
 import torch
 
+from . import _kernels
 from .camera import Camera
 
 
@@ -178,11 +179,10 @@ def _clean(depth: torch.Tensor, mask: torch.Tensor, cfg: ObservationConfig):
 def _distance_px(mask: torch.Tensor, cfg: ObservationConfig) -> torch.Tensor:
     """Euclidean distance (px) of every pixel to the nearest mask pixel. mask: (h, w) bool."""
     if cfg.backend == "opencv":
-        inv = (~mask).numpy().astype(np.uint8)
-        dist = cv2.distanceTransform(inv, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        # OpenCV's multi-threaded exact transform differs run to run in the last bit; squared distances
-        # between pixel centres are integers, so snapping them makes the map exact and deterministic
-        return torch.from_numpy(np.sqrt(np.rint(dist * dist)))
+        # the exact transform, compiled (_kernels.distance_to_mask): bitwise OpenCV's DIST_MASK_PRECISE
+        # of ~mask with its squared distances snapped to integers (which also made OpenCV's
+        # multi-threaded result deterministic); 165 -> 40 us on a hand crop, OpenCV's set-up dominating
+        return torch.from_numpy(_kernels.distance_to_mask(mask.numpy()))
     return kornia.contrib.distance_transform(mask[None, None].float())[0, 0]
 
 
@@ -191,41 +191,29 @@ def _apply_cut(d: np.ndarray, camera: Camera, normal, point) -> np.ndarray:
 
     The point of pixel (u, v) is z * r(u, v) with r = ((u - cx) / fx, (v - cy) / fy, 1), so the test
     (z r - p0) . n > 0 is z * (a_u + b_v + n_z) > p0 . n with a_u, b_v per column and row: one pass
-    over the image instead of gathering and back-projecting every valid pixel (0.7 -> 0.1 ms)."""
+    over the image instead of gathering and back-projecting every valid pixel (0.7 -> 0.1 ms), in place
+    (``d`` is observe's own copy), compiled: numpy's float64 temporaries of the frame cost 0.1 ms more.
+    Missing pixels are 0 either way."""
     n = np.asarray(normal, dtype=np.float32).astype(np.float64)
     p0 = np.asarray(point, dtype=np.float32).astype(np.float64)
     h, w = d.shape
     a = (np.arange(w) - camera.cx) / camera.fx * n[0]
     b = (np.arange(h) - camera.cy) / camera.fy * n[1] + n[2]
-    drop = d * (b[:, None] + a[None, :]) > float(p0 @ n)
-    return np.where(drop, np.float32(0.0), d)  # missing pixels are 0 either way
+    return _kernels.apply_cut(d, a, b, float(p0 @ n))
 
 
 def _full_frame_distance(dist_crop: torch.Tensor, box, camera: Camera, mm_per_px: float) -> torch.Tensor:
     """Extend a crop's distance map (px) to the whole image, in mm: outside the box, the distance to the
     nearest box pixel plus that pixel's value.  Keeps every cost lookup on one fixed-size map.
 
-    In numpy: these whole-frame element-wise passes are ~0.1 ms each on one thread, and torch's
-    two-thread versions stall for a scheduler quantum when the other core is busy (the optimizer's, in
-    pipelined tracking)."""
+    One compiled pass (``_kernels.full_frame_distance``, the float32 operations of the array form it
+    replaced: edge value + sqrt(dv^2 + du^2), times mm per pixel): the array form made five whole-frame
+    passes, and torch's two-thread versions of them stall for a scheduler quantum when the other core
+    is busy (the optimizer's, in pipelined tracking)."""
     u0, v0, u1, v1 = box
-    u = np.arange(camera.width)
-    v = np.arange(camera.height)
-    du = (u - u.clip(u0, u1 - 1)).astype(np.float32)
-    dv = (v - v.clip(v0, v1 - 1)).astype(np.float32)
-    # edge padding by slices (np.pad's edge mode: 34 vs 10 us); the outer sum then an in-place root (the
-    # broadcast expression allocates three full frames: 135 vs 50 us)
-    crop = dist_crop.numpy()
-    out = np.empty((camera.height, camera.width), np.float32)
-    out[v0:v1, u0:u1] = crop
-    out[v0:v1, :u0] = crop[:, :1]
-    out[v0:v1, u1:] = crop[:, -1:]
-    out[:v0] = out[v0]
-    out[v1:] = out[v1 - 1]
-    ring = np.add.outer(dv * dv, du * du)
-    out += np.sqrt(ring, out=ring)
-    out *= np.float32(mm_per_px)
-    return torch.from_numpy(out)
+    crop = np.ascontiguousarray(dist_crop.numpy(), dtype=np.float32)
+    return torch.from_numpy(_kernels.full_frame_distance(crop, u0, v0, u1, v1, camera.height, camera.width,
+                                                         float(mm_per_px)))
 
 
 def observe(depth, camera: Camera | None = None, config: ObservationConfig | None = None,

@@ -1,0 +1,94 @@
+"""Whole-frame passes of ``observe`` as compiled loops (numba), each bitwise equal to the array code it
+replaces (tests/test_sensing.py holds them to it).
+
+Why: a 320 x 240 frame is 77k pixels; the array forms pass over it several times and allocate a
+full-frame temporary per step (the wrist cut: three float64 frames), and OpenCV's exact distance
+transform spends most of its call on set-up at hand-crop sizes.  Measured in benchmarks/README.md
+(session 8).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def apply_cut(d, a, b, threshold):
+    """In place: zero d[v, u] (float32) where d * (b[v] + a[u]) > threshold, in float64 as numpy's
+    ``d * (b[:, None] + a[None, :]) > threshold`` (observation._apply_cut)."""
+    h, w = d.shape
+    for v in range(h):
+        bv = b[v]
+        for u in range(w):
+            if np.float64(d[v, u]) * (bv + a[u]) > threshold:
+                d[v, u] = 0.0
+    return d
+
+
+@njit(cache=True, nogil=True)
+def distance_to_mask(mask):
+    """Exact Euclidean distance (px, float32) of every pixel of ``mask`` (h, w) bool to the nearest True
+    pixel: OpenCV's DIST_MASK_PRECISE transform of ~mask with its squared distances snapped to integers
+    (observation._distance_px).  Felzenszwalb-Huttenlocher: a column pass, then per row the lower
+    envelope of parabolas, all in integers; sqrt of the integer in float32."""
+    h, w = mask.shape
+    big = (h + w) * (h + w)  # beyond any squared distance in the image
+    g = np.empty((h, w), np.int64)  # squared vertical distance to the nearest True of the column
+    for u in range(w):
+        last = -1
+        for v in range(h):
+            if mask[v, u]:
+                last = v
+            g[v, u] = (v - last) ** 2 if last >= 0 else big
+        last = -1
+        for v in range(h - 1, -1, -1):
+            if mask[v, u]:
+                last = v
+            if last >= 0 and (last - v) ** 2 < g[v, u]:
+                g[v, u] = (last - v) ** 2
+    out = np.empty((h, w), np.float32)
+    site = np.empty(w, np.int64)  # parabola apexes of the envelope
+    start = np.empty(w + 1, np.float64)  # where each takes over
+    for v in range(h):
+        k = -1
+        for q in range(w):
+            fq = g[v, q]
+            if fq >= big:
+                continue
+            while k >= 0:
+                p = site[k]
+                s = ((fq + q * q) - (g[v, p] + p * p)) / (2.0 * (q - p))
+                if s <= start[k]:
+                    k -= 1
+                else:
+                    break
+            k += 1
+            site[k] = q
+            start[k] = -np.inf if k == 0 else ((fq + q * q) - (g[v, site[k - 1]] + site[k - 1] ** 2)) / (
+                2.0 * (q - site[k - 1]))
+        j = 0
+        for u in range(w):
+            while j < k and start[j + 1] < u:
+                j += 1
+            p = site[j]
+            out[v, u] = math.sqrt((u - p) ** 2 + g[v, p])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def full_frame_distance(crop, u0, v0, u1, v1, height, width, mm_per_px):
+    """observation._full_frame_distance's map (height, width) float32 from the crop's map (px, float32),
+    in its float32 operations: (edge value + sqrt(dv^2 + du^2)) * mm_per_px."""
+    out = np.empty((height, width), np.float32)
+    scale = np.float32(mm_per_px)
+    for v in range(height):
+        vc = min(max(v, v0), v1 - 1)
+        dv = np.float32(v - vc)
+        for u in range(width):
+            uc = min(max(u, u0), u1 - 1)
+            du = np.float32(u - uc)
+            ring = np.float32(np.sqrt(np.float32(dv * dv + du * du)))
+            out[v, u] = np.float32(crop[vc - v0, uc - u0] + ring) * scale
+    return out
