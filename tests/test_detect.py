@@ -154,9 +154,38 @@ def test_segment_growth_on_a_truncated_geodesic_map_is_exact_or_asks_for_more(op
     assert answered > 50 and refused > 20
 
 
+def test_compiled_growth_test_is_the_histogram_it_replaced(open_frames, cfg):
+    """``first_wide`` (numba) against the numpy histogram form of the growth test it replaced, on real
+    geodesic maps with and without a limit: the same first wide window in every case."""
+    from torchhand.detect._geodesic_kernel import first_wide
+
+    L, W = cfg.finger_length_mm, cfg.finger_width_mm
+    band = max(cfg.band * L, 2.0)
+    nb, nband = int(np.ceil(cfg.max_grow * L + band)) + 1, int(round(band))
+    found = checked = 0
+    for obs, _ in open_frames[:8]:
+        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
+        g, _, flat = _graph(grid, False, cfg.depth_jump_mm)
+        z = grid.points.reshape(-1, 3)[flat, 2]
+        area = (z / grid.camera.fx) * (z / grid.camera.fy)
+        for src in range(0, flat.size, 37):
+            for limit in (np.inf, 30.0):
+                gk = _geodesic(g, src, limit)
+                near = gk < nb
+                hist = np.bincount(gk[near].astype(np.int64), weights=area[near], minlength=nb)[:nb]
+                cum = np.concatenate([[0.0], np.cumsum(hist)])
+                r = np.arange(nband, nb + 1)
+                over = np.flatnonzero((cum[r] - cum[r - nband]) / nband > cfg.stop_width * W)
+                want = int(r[over[0]]) if over.size else -1
+                assert first_wide(gk, area, 1.0, nb, nband, cfg.stop_width * W) == want
+                found += want >= 0
+                checked += 1
+    assert found > 100 and checked - found >= 10  # both outcomes occur (measured: 478 of 498 stop)
+
+
 def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
     """``_geodesic`` (numba, indexed heap) against scipy's Dijkstra, which it replaced: equal to the last
-    bit on both metrics' graphs of real frames, from many sources, with and without a limit (the
+    bit on both metrics' graphs of real frames (the mask graph itself compiled, and bitwise its array form), from many sources, with and without a limit (the
     minimum over settled neighbours does not depend on the heap or on ties), and on a random graph with
     unreachable nodes and repeated weights (ties everywhere)."""
     from scipy.sparse import csr_matrix
@@ -166,7 +195,10 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
     for obs, _ in open_frames[:6]:
         grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
         for surface in (False, True):
-            g, _, flat = _graph(grid, surface, cfg.depth_jump_mm)
+            g, ids, flat = _graph(grid, surface, cfg.depth_jump_mm)
+            ref = _graph(grid, surface, cfg.depth_jump_mm, compiled=False)  # the array form
+            assert all(np.array_equal(a, b) for a, b in zip(g + (ids, flat), ref[0] + ref[1:]))
+            assert g.indptr.dtype == g.indices.dtype == np.int32 and g.data.dtype == np.float64
             sp = csr_matrix((g.data, g.indices, g.indptr), shape=(flat.size, flat.size))
             for src in range(0, flat.size, max(flat.size // 15, 1)):
                 for limit in (np.inf, 20.0, 60.0):

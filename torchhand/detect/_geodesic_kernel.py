@@ -66,3 +66,65 @@ def dijkstra(indptr, indices, data, src, limit):
                     i = p
                 heap[i], pos[v] = v, i
     return dist
+
+
+@njit(cache=True, nogil=True)
+def mask_graph(mask, depth, steps, step):
+    """``fingers._graph`` for the mask metric, compiled: the 8-connected graph of mask (h, w) bool, the
+    edge to neighbour k (offset steps[k] = (dv, du)) of length step[k] * (z + z_k) + 1e-3 (float32 sum,
+    float64 product, as the array form).  Returns (indptr (n + 1,) int32, indices (E,)
+    int32, data (E,) float64, node index (h, w) int32 (-1 off the mask), flat pixel ids (n,) int64)."""
+    h, w = mask.shape
+    ids = np.full((h, w), -1, np.int32)
+    n = 0
+    for v in range(h):
+        for u in range(w):
+            if mask[v, u]:
+                ids[v, u] = n
+                n += 1
+    flat = np.empty(n, np.int64)
+    indptr = np.zeros(n + 1, np.int32)
+    indices = np.empty(8 * n, np.int32)
+    data = np.empty(8 * n)
+    e = 0
+    for v in range(h):
+        for u in range(w):
+            i = ids[v, u]
+            if i < 0:
+                continue
+            flat[i] = v * w + u
+            z = depth[v, u]
+            for k in range(8):
+                vv, uu = v + steps[k, 0], u + steps[k, 1]
+                if vv < 0 or vv >= h or uu < 0 or uu >= w:
+                    continue
+                j = ids[vv, uu]
+                if j < 0:
+                    continue
+                indices[e] = j
+                data[e] = step[k] * np.float64(np.float32(z + depth[vv, uu])) + 1e-3
+                e += 1
+            indptr[i + 1] = e
+    return indptr, indices[:e].copy(), data[:e].copy(), ids, flat
+
+
+@njit(cache=True, nogil=True)
+def first_wide(gk, area, step, nb, nband, width_mm):
+    """The growth test of ``fingers._grow_segment``, compiled: with hist[i] the area (float64, summed in
+    node order as ``np.bincount``) of the nodes at geodesic distance in [i step, (i + 1) step), i < nb,
+    the first r in [nband, nb] whose window hist[r - nband : r] averages wider than ``width_mm`` per mm
+    (window nband step mm long), or -1."""
+    hist = np.zeros(nb)
+    for i in range(gk.shape[0]):
+        if gk[i] < nb * step:
+            hist[np.int64(gk[i] / step)] += area[i]
+    cum = np.empty(nb + 1)
+    cum[0] = 0.0
+    acc = 0.0
+    for i in range(nb):
+        acc += hist[i]
+        cum[i + 1] = acc
+    for r in range(nband, nb + 1):
+        if (cum[r] - cum[r - nband]) / (nband * step) > width_mm:
+            return r
+    return -1

@@ -38,6 +38,8 @@ import torch
 from ..model.layout import FINGERS
 from ..sensing.camera import Camera
 from ._geodesic_kernel import dijkstra as _dijkstra
+from ._geodesic_kernel import first_wide as _first_wide
+from ._geodesic_kernel import mask_graph as _mask_graph
 
 # Index finger of ``HandModel(scale=1.0)``: MCP->tip length at theta = 0 and twice the mean radius of its
 # six spheres (spheres refitted to the LibHand mesh).  ``FingerConfig.from_model`` measures them on any
@@ -271,17 +273,23 @@ class _CSR(NamedTuple):
     data: np.ndarray  # (E,) float64
 
 
-def _graph(grid: _Grid, surface: bool, jump_mm: float):
+def _graph(grid: _Grid, surface: bool, jump_mm: float, compiled: bool = True):
     """8-connected pixel graph of the mask, edge lengths in mm (3-D if ``surface``, else in the image
     plane).  Returns (CSR arrays (``_CSR``: n nodes), node index (h, w) with -1 off the mask, flat pixel
     ids (n,)).
 
     Built row by row as CSR directly (every node lists its 8 neighbours in a fixed order): int32
     indices, float64 lengths, as the compiled Dijkstra reads them.  No scipy matrix: its constructor's
-    checks cost ~50 us per frame and nothing here needs one.
+    checks cost ~50 us per frame and nothing here needs one.  ``compiled``: the mask metric's graph from
+    ``_geodesic_kernel.mask_graph`` (bitwise this function's array form, which a test holds it to; 140
+    -> 15 us); the surface metric is always the array form.
     """
     m = grid.mask
     h, w = m.shape
+    if compiled and not surface:
+        step = np.hypot(_STEPS[:, 0], _STEPS[:, 1]) / (2.0 * grid.camera.fx)
+        indptr, indices, data, ids, flat = _mask_graph(m, np.ascontiguousarray(grid.depth), _STEPS, step)
+        return _CSR(indptr, indices, data), ids, flat
     ids = np.full((h + 2, w + 2), -1, dtype=np.int32)
     flat = np.flatnonzero(m)
     n = flat.size
@@ -301,7 +309,7 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float):
     else:  # the pixel step in mm at the pair's depth (the paper's mask geodesic)
         step = np.hypot(_STEPS[:, 0], _STEPS[:, 1]) / (2.0 * grid.camera.fx)
         wt = step * (z + zn)
-    data = wt[ok].astype(np.float64) + 1e-3  # csgraph drops explicit zeros
+    data = wt[ok].astype(np.float64) + 1e-3  # no zero-length edges (scipy's csgraph, used first, dropped them)
     indptr = np.zeros(n + 1, dtype=np.int32)
     np.cumsum(ok.sum(1), out=indptr[1:])
     return _CSR(indptr, np.ascontiguousarray(nb[ok]), data), ids[1:-1, 1:-1], flat
@@ -361,18 +369,14 @@ def _grow_segment(gk: np.ndarray, area: np.ndarray, cfg: FingerConfig, known: fl
     step = 1.0  # mm per bin
     band = max(cfg.band * L, 2 * step)
     nb = int(math.ceil((cfg.max_grow * L + band) / step)) + 1
-    near = gk < nb * step
-    hist = np.bincount((gk[near] / step).astype(np.int64), weights=area[near], minlength=nb)[:nb]
-    cum = np.concatenate([[0.0], np.cumsum(hist)])  # cum[i] = area with gk < i*step
     nband = int(round(band / step))
-    r = np.arange(nband, nb + 1)
-    width_at = (cum[r] - cum[r - nband]) / (nband * step)
-    over = np.flatnonzero(width_at > cfg.stop_width * W)
-    # width_at[r] counts the pixels with gk < r step: exact while r step <= known
-    end = r[over[0]] * step if over.size else nb * step
+    # the first window [r - band, r] wider than stop_width (compiled: _geodesic_kernel.first_wide); it
+    # counts the pixels with gk < r step: exact while r step <= known
+    r = _first_wide(gk, area, step, nb, nband, cfg.stop_width * W)
+    end = r * step if r >= 0 else nb * step
     if end > known:
         return None
-    if over.size == 0:
+    if r < 0:
         return cfg.max_grow * L, False
     # the window [r - band, r] first turns too wide shortly after its front end passes the base
     return float(end - 0.3 * band), True
