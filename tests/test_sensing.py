@@ -113,10 +113,11 @@ def test_bad_input_is_a_clear_error(frame, match):
 
 
 def test_compiled_frame_passes_equal_the_array_code_they_replace():
-    """observe's three compiled passes (sensing/_kernels.py) against the code they replaced, bitwise: the
+    """observe's four compiled passes (sensing/_kernels.py) against the code they replaced, bitwise: the
     exact distance transform against OpenCV's DIST_MASK_PRECISE with its squared distances snapped to
     integers, on random blobs, thin lines, single pixels and a full mask; the wrist cut and the
-    full-frame extension of a crop's map against their numpy forms."""
+    full-frame extension of a crop's map against their numpy forms; the hand pixels' points against
+    torch's nonzero and Camera.backproject."""
     import cv2
 
     from torchhand.sensing import _kernels
@@ -159,3 +160,14 @@ def test_compiled_frame_passes_equal_the_array_code_they_replace():
         want = (edge + np.sqrt(np.add.outer(dv * dv, du * du))) * np.float32(mm)
         got = _kernels.full_frame_distance(crop, u0, v0, u1, v1, cam.height, cam.width, mm)
         assert got.dtype == np.float32 and np.array_equal(got, want)
+
+    # the hand pixels and their points, against the torch ops they replaced
+    d = (rng.random((90, 110)) * 500).astype(np.float32)
+    d[rng.random(d.shape) < 0.2] = 0.0
+    m = rng.random(d.shape) < 0.7
+    dt, mt = torch.from_numpy(d), torch.from_numpy(m) & (torch.from_numpy(d) > 0)
+    vv, uu = torch.nonzero(mt, as_tuple=True)
+    want = cam.backproject(uu.float() + 37, vv.float() + 21, (dt * mt)[vv, uu])
+    mask, depth, points, z = _kernels.hand_pixels(d, m, 37, 21, cam.cx, cam.cy, cam.fx, cam.fy)
+    assert np.array_equal(mask, mt.numpy()) and np.array_equal(depth, (dt * mt).numpy())
+    assert np.array_equal(points, want.numpy()) and np.array_equal(z, want[:, 2].numpy())

@@ -1,4 +1,4 @@
-"""Whole-frame passes of ``observe`` as compiled loops (numba), each bitwise equal to the array code it
+"""Pixel passes of ``observe`` as compiled loops (numba), each bitwise equal to the array or torch code it
 replaces (tests/test_sensing.py holds them to it).
 
 Why: a 320 x 240 frame is 77k pixels; the array forms pass over it several times and allocate a
@@ -92,3 +92,37 @@ def full_frame_distance(crop, u0, v0, u1, v1, height, width, mm_per_px):
             ring = np.float32(np.sqrt(np.float32(dv * dv + du * du)))
             out[v, u] = np.float32(crop[vc - v0, uc - u0] + ring) * scale
     return out
+
+
+@njit(cache=True, nogil=True)
+def hand_pixels(d, m, u0, v0, cx, cy, fx, fy):
+    """The hand pixels of a cleaned crop: depth d (h, w) float32 and mask m (h, w) bool, the crop at
+    (u0, v0) of a camera (cx, cy, fx, fy).  Returns (mask & (d > 0), d * mask, points (P, 3) float32
+    back-projected in row-major pixel order, their depths (P,)), in the float32 operations of the torch
+    code it replaced (``Camera.backproject`` of ``torch.nonzero``'s pixels)."""
+    h, w = d.shape
+    mask = np.empty((h, w), np.bool_)
+    depth = np.empty((h, w), np.float32)
+    n = 0
+    for v in range(h):
+        for u in range(w):
+            keep = m[v, u] and d[v, u] > 0
+            mask[v, u] = keep
+            depth[v, u] = d[v, u] if keep else np.float32(0.0)
+            n += keep
+    points = np.empty((n, 3), np.float32)
+    z = np.empty(n, np.float32)
+    cx32, cy32, fx32, fy32 = np.float32(cx), np.float32(cy), np.float32(fx), np.float32(fy)
+    i = 0
+    for v in range(h):
+        y = np.float32(v) + np.float32(v0)
+        for u in range(w):
+            if mask[v, u]:
+                x = np.float32(u) + np.float32(u0)
+                zz = depth[v, u]
+                points[i, 0] = (x - cx32) * zz / fx32
+                points[i, 1] = (y - cy32) * zz / fy32
+                points[i, 2] = zz
+                z[i] = zz
+                i += 1
+    return mask, depth, points, z

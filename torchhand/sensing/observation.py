@@ -244,16 +244,17 @@ def observe(depth, camera: Camera | None = None, config: ObservationConfig | Non
     crop_d = torch.from_numpy(np.ascontiguousarray(d[v0:v1, u0:u1] * comp[v0:v1, u0:u1]))
     crop_m = torch.from_numpy(np.ascontiguousarray(comp[v0:v1, u0:u1]))
     crop_d, crop_m = _clean(crop_d, crop_m, cfg)
-    crop_m = crop_m & (crop_d > 0)
-    n_hand = int(crop_m.sum())
+    # the hand's pixels and their points in one compiled pass (bitwise the torch ops it replaced:
+    # mask & depth > 0, nonzero, gather, Camera.backproject; ~0.15 ms of small torch calls)
+    crop_m, crop_d, points, z = _kernels.hand_pixels(
+        np.ascontiguousarray(crop_d.numpy()), np.ascontiguousarray(crop_m.numpy()), u0, v0,
+        camera.cx, camera.cy, camera.fx, camera.fy)
+    n_hand = len(z)
     if n_hand < cfg.min_area_px:
         return Observation.empty_frame(camera, f"hand region vanished after filtering ({n_hand} px)")
-    crop_d = crop_d * crop_m
     t1 = time.perf_counter()
-    vv, uu = torch.nonzero(crop_m, as_tuple=True)
-    z = crop_d[vv, uu]
-    points = camera.backproject(uu.float() + u0, vv.float() + v0, z)
-    mean_depth = float(z.mean())
+    crop_m, points = torch.from_numpy(crop_m), torch.from_numpy(points)
+    mean_depth = float(torch.from_numpy(z).mean())  # torch's reduction, as before
     if generator is None:
         generator = torch.Generator().manual_seed(0)
     if points.shape[0] >= cfg.num_samples:
@@ -264,7 +265,7 @@ def observe(depth, camera: Camera | None = None, config: ObservationConfig | Non
     dist_mm = _full_frame_distance(_distance_px(crop_m, cfg), (u0, v0, u1, v1), camera, mean_depth / camera.fx)
     t2 = time.perf_counter()
     full = np.zeros((camera.height, camera.width), np.float32)
-    full[v0:v1, u0:u1] = crop_d.numpy()
+    full[v0:v1, u0:u1] = crop_d
     full_d = torch.from_numpy(full)
     return Observation(camera, full_d, torch.from_numpy(full > 0), points, sampled, (u0, v0, u1, v1), dist_mm,
                        mean_depth, timings_ms={"segment": (t1 - t0) * 1e3, "points_and_distance": (t2 - t1) * 1e3})
