@@ -4,7 +4,7 @@ Prints (medians over frames after warm-up): end-to-end FPS and the per-stage tab
 2 / 2 / 1 / 35 ms; eager vs torch.compile (optimizer and end to end) with the one-time compile cost;
 1 vs 2 threads; wall-clock FPS of sequential vs pipelined tracking with the correspondences searched every
 ICP step or once per generation (paper and fast presets); a particles x points scaling table with fitted growth exponents; peak resident memory
-over a long run; PSO (128) and ICP (40) at their equal-time budgets; and the accuracy check (mean
+over a long run (in a fresh process that only tracks, and in this one); PSO (128) and ICP (40) at their equal-time budgets; and the accuracy check (mean
 6-joint error eager vs compiled).  Writes JSON and a markdown table.
 
     python benchmarks/bench_tracker.py [--quick] [--frames 30] [--long 1000] --json out.json --markdown out.md
@@ -15,6 +15,8 @@ import argparse
 import json
 import os
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import replace
@@ -60,6 +62,28 @@ def _track(cfg, depths, joints, poses, cycles: int = 1, rss: bool = False):
             if rss:
                 rss_mb.append(psutil.Process().memory_info().rss / 2**20)
     return stages, errors, first, rss_mb
+
+
+def _memory(cfg, depths, joints, poses, cycles: int, frames: int) -> dict:
+    """Resident memory while tracking the clip ``cycles`` times: after the first clip, at the end, and
+    this process's peak (MB)."""
+    _, _, _, rss = _track(cfg, depths, joints, poses, cycles=cycles, rss=True)
+    return {"rss_mb_start": rss[min(len(rss) - 1, frames)], "rss_mb_end": rss[-1], "peak_rss_mb": _peak_rss_mb(),
+            "rss_frames": len(rss)}
+
+
+def _peak_rss_mb() -> float:
+    """This process's peak resident memory (MB).  Linux's VmHWM, not getrusage's ru_maxrss: a process
+    started by fork + exec inherits the parent's peak in ru_maxrss (the fork copies the parent's
+    address space, whose high-water mark exec carries over), so a fresh process would report at least
+    the benchmark's own peak."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def _throughput(cfg, depths, joints, poses, pipelined: bool, repeats: int = 3):
@@ -115,6 +139,8 @@ def main(argv=None) -> int:
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None)
     p.add_argument("--no-progress", dest="progress", action="store_false")
+    p.add_argument("--memory-only", action="store_true",
+                   help="only the memory run, in this process; prints its JSON (what the full run spawns)")
     a = p.parse_args(argv)
     frames = a.frames or (6 if a.quick else 30)
     long_frames = a.long or (24 if a.quick else 1000)
@@ -128,6 +154,10 @@ def main(argv=None) -> int:
     depths, joints, poses = _clip(frames)
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
     base = replace(base, optim=replace(base.optim, compile=False))  # the eager reference; compiled below
+    if a.memory_only:
+        mem_cfg = replace(base, optim=replace(base.optim, compile=not a.no_compile))
+        print(json.dumps(_memory(mem_cfg, depths, joints, poses, max(1, long_frames // frames), frames)))
+        return 0
     out = {"cores": os.cpu_count(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
            "config": "paper (ICP-PSO, 32 particles, 20 generations, m=10, k=4, 256 points, finger init)",
            "loadavg_start": os.getloadavg()}
@@ -213,12 +243,13 @@ def main(argv=None) -> int:
             row[form] = ms * 20 / gens
         out["baselines_ms_per_frame"][m] = row
 
-    # memory over a long run
-    cycles = max(1, long_frames // frames)
-    _, _, _, rss = _track(run_cfg, depths, joints, poses, cycles=cycles, rss=True)
-    out["rss_mb_start"], out["rss_mb_end"] = rss[min(len(rss) - 1, frames)], rss[-1]
-    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    out["rss_frames"] = len(rss)
+    # memory over a long run: in a fresh process that only tracks (what a user's tracker holds), and here,
+    # where every variant above has been compiled too
+    out.update(_memory(run_cfg, depths, joints, poses, max(1, long_frames // frames), frames))
+    cmd = [sys.executable, __file__, "--memory-only", "--frames", str(frames), "--long", str(long_frames),
+           "--threads", str(a.threads)] + (["--no-compile"] if a.no_compile else [])
+    fresh = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    out["memory_fresh_process"] = json.loads(fresh.stdout.strip().splitlines()[-1])
 
     out["loadavg_end"] = os.getloadavg()
     md = _markdown(out)
@@ -261,9 +292,10 @@ def _markdown(o: dict) -> str:
     for k, v in o["baselines_ms_per_frame"].items():
         c = v.get("compiled")
         L.append(f"| {k} | {v['particles']} | {v['eager']:.1f} | " + (f"{c:.1f} | {c / 20:.2f} |" if c else "- | - |"))
-    L += ["",
-          f"memory: RSS {o['rss_mb_start']:.0f} MB after one clip, {o['rss_mb_end']:.0f} MB after {o['rss_frames']} frames, "
-          f"peak {o['peak_rss_mb']:.0f} MB"]
+    mem = lambda m: (f"RSS {m['rss_mb_start']:.0f} MB after one clip, {m['rss_mb_end']:.0f} MB after "  # noqa: E731
+                     f"{m['rss_frames']} frames, peak {m['peak_rss_mb']:.0f} MB")
+    L += ["", f"memory, a fresh process that only tracks: {mem(o['memory_fresh_process'])}",
+          f"memory, this process (every variant above compiled too): {mem(o)}"]
     return "\n".join(L) + "\n"
 
 
