@@ -221,6 +221,36 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
     assert np.isinf(_geodesic(csr, 0)).any() and checked > 300
 
 
+def test_compiled_palm_split_is_the_array_form_it_replaced(open_frames, cfg):
+    """``split_hand`` (numba) against the numpy form it replaced: every finger's pixels, the palm points
+    and the palm mask equal, on the open-hand frames with their detected fingers."""
+    from torchhand.detect._geodesic_kernel import split_hand
+
+    for obs, _ in open_frames[:10]:
+        det = detect_fingers(obs, cfg)
+        depth = obs.depth.numpy()
+        grid = _downsample(depth, obs.camera, obs.crop, cfg.downsample)
+        label = np.zeros(grid.mask.shape, np.int8)  # segments from the fingers' own pixels
+        for i, f in enumerate(det):
+            label[(f.pixels[:, 1] - grid.full_origin[1]) // grid.k, (f.pixels[:, 0] - grid.full_origin[0]) // grid.k] = i + 1
+        fu, fv = grid.full_origin
+        hv, hu = np.nonzero(grid.full_mask)
+        hl = label[hv // grid.k, hu // grid.k]
+        cam = obs.camera
+        pix, starts, points, palm = split_hand(grid.full_mask, label, grid.k, fu, fv, depth, len(det), cam.cx,
+                                               cam.cy, cam.fx, cam.fy)
+        for i in range(len(det)):
+            sel = hl == i + 1
+            want = np.stack([hu[sel] + fu, hv[sel] + fv], axis=1).astype(np.int64)
+            assert np.array_equal(pix[starts[i]:starts[i + 1]], want) and len(want) > 0
+        sel = hl == 0
+        uu, vv = hu[sel] + fu, hv[sel] + fv
+        zz = depth[vv, uu].astype(np.float64)
+        want = np.stack([(uu - cam.cx) * zz / cam.fx, (vv - cam.cy) * zz / cam.fy, zz], axis=1)
+        assert np.array_equal(points, want) and np.array_equal(palm, det.palm_mask)
+        assert np.array_equal(det.palm_points, want)
+
+
 def test_densest_sector_fraction():
     ang = np.radians(np.array([10.0, 20.0, 30.0, 40.0, 200.0]))
     assert _densest_sector_fraction(np.cos(ang), np.sin(ang)) == pytest.approx(0.8)

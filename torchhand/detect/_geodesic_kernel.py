@@ -128,3 +128,44 @@ def first_wide(gk, area, step, nb, nband, width_mm):
         if (cum[r] - cum[r - nband]) / (nband * step) > width_mm:
             return r
     return -1
+
+
+@njit(cache=True, nogil=True)
+def split_hand(full_mask, label, k, fu, fv, depth, nf, cx, cy, fx, fy):
+    """The hand's full-resolution pixels split by the low-resolution label image (0 palm, i + 1 finger
+    i): full_mask (H', W') bool of the crop at (fu, fv), label (H' // k, W' // k) int8, depth the whole
+    frame.  Returns (finger pixels (Q, 2) int64 (u, v), finger i's rows starts[i]:starts[i + 1] in
+    row-major order, palm points (M, 3) float64 back-projected as ((u - cx) z / fx, (v - cy) z /
+    fy, z), palm mask of the frame).  ``fingers.detect_fingers``' palm stage, compiled."""
+    H, W = full_mask.shape
+    count = np.zeros(nf + 1, np.int64)
+    for v in range(H):
+        for u in range(W):
+            if full_mask[v, u]:
+                count[label[v // k, u // k]] += 1
+    starts = np.zeros(nf + 1, np.int64)  # finger i: pix[starts[i] : starts[i + 1]]
+    for i in range(1, nf + 1):
+        starts[i] = starts[i - 1] + count[i]
+    pix = np.empty((starts[nf], 2), np.int64)
+    fill = starts[:nf].copy()
+    points = np.empty((count[0], 3))
+    palm = np.zeros(depth.shape, np.bool_)
+    m = 0
+    for v in range(H):
+        for u in range(W):
+            if not full_mask[v, u]:
+                continue
+            lab = label[v // k, u // k]
+            uu, vv = u + fu, v + fv
+            if lab == 0:
+                z = np.float64(depth[vv, uu])
+                points[m, 0] = (uu - cx) * z / fx
+                points[m, 1] = (vv - cy) * z / fy
+                points[m, 2] = z
+                palm[vv, uu] = True
+                m += 1
+            else:
+                j = fill[lab - 1]
+                pix[j, 0], pix[j, 1] = uu, vv
+                fill[lab - 1] = j + 1
+    return pix, starts, points, palm

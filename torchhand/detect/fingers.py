@@ -40,6 +40,7 @@ from ..sensing.camera import Camera
 from ._geodesic_kernel import dijkstra as _dijkstra
 from ._geodesic_kernel import first_wide as _first_wide
 from ._geodesic_kernel import mask_graph as _mask_graph
+from ._geodesic_kernel import split_hand as _split_hand
 
 # Index finger of ``HandModel(scale=1.0)``: MCP->tip length at theta = 0 and twice the mean radius of its
 # six spheres (spheres refitted to the LibHand mesh).  ``FingerConfig.from_model`` measures them on any
@@ -588,26 +589,21 @@ def detect_fingers(obs, config: FingerConfig | None = None) -> FingerDetection:
     z = _detect_z(grid, cfg, taken)
     t3 = time.perf_counter()
     # one low-resolution label image for all segments (finger k is label k + 1), read once at the crop's
-    # hand pixels: one pass over the crop instead of one per finger (row-major order either way)
+    # hand pixels: one pass over the crop instead of one per finger (row-major order either way), ...
     fingers = [f for f, _ in xy + z]
     k = grid.k
     label = np.zeros(grid.mask.shape, np.int8)
     for i, (_, seg) in enumerate(xy + z):
         label[seg] = i + 1
+    # and the palm, the hand minus every finger's blocks: one compiled pass (_geodesic_kernel.split_hand,
+    # bitwise the array form it replaced: nonzero, a selection and a stack per finger, the back-projection)
     fu, fv = grid.full_origin
-    hv, hu = np.nonzero(grid.full_mask)
-    hl = label[hv // k, hu // k]
-    for i, f in enumerate(fingers):
-        sel = hl == i + 1
-        f.pixels = np.stack([hu[sel] + fu, hv[sel] + fv], axis=1).astype(np.int64)
-    # palm: the hand minus every finger's blocks
-    sel = hl == 0
-    uu, vv = hu[sel] + fu, hv[sel] + fv
-    zz = depth[vv, uu].astype(np.float64)
     cam = obs.camera
-    palm_points = np.stack([(uu - cam.cx) * zz / cam.fx, (vv - cam.cy) * zz / cam.fy, zz], axis=1)
-    palm = np.zeros(depth.shape, dtype=bool)
-    palm[vv, uu] = True
+    pix, starts, palm_points, palm = _split_hand(np.ascontiguousarray(grid.full_mask), label, k, fu, fv,
+                                                 np.ascontiguousarray(depth), len(fingers),
+                                                 cam.cx, cam.cy, cam.fx, cam.fy)
+    for i, f in enumerate(fingers):
+        f.pixels = pix[starts[i]:starts[i + 1]]
     ou, ov = grid.origin
     ex_full = (extremal + np.array([ou, ov])) * k + k // 2
     t4 = time.perf_counter()
