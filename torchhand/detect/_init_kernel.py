@@ -1,4 +1,5 @@
-"""The initialization's Levenberg-Marquardt solve (init_pose._levenberg_marquardt) as one compiled loop.
+"""The initialization's numerics as compiled loops: the Levenberg-Marquardt solve
+(``init_pose._levenberg_marquardt``), the Eq. 5 ranking of the starts, the palm frame and the rigid fits.
 
 Same algorithm and float64 maths as the numpy solver in ``init_pose`` (``_Problem``, which stays the
 readable reference: a test holds the two together), one hypothesis at a time.  Why compiled: the numpy

@@ -282,8 +282,8 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float, compiled: bool = True):
     Built row by row as CSR directly (every node lists its 8 neighbours in a fixed order): int32
     indices, float64 lengths, as the compiled Dijkstra reads them.  No scipy matrix: its constructor's
     checks cost ~50 us per frame and nothing here needs one.  ``compiled``: the mask metric's graph from
-    ``_geodesic_kernel.mask_graph`` (bitwise this function's array form, which a test holds it to; 140
-    -> 15 us); the surface metric is always the array form.
+    ``_geodesic_kernel.mask_graph`` (bitwise this function's array form, which a test holds it to; 250
+    -> 64 us); the surface metric is always the array form.
     """
     m = grid.mask
     h, w = m.shape

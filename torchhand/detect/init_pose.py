@@ -36,8 +36,8 @@ of the synthetic subject-1 sequence, one run, identical poses; torch.compile of 
 the 120 subject-1 frames with >= 2 trusted fingers, median 4.35 -> 2.87 ms per frame, the same winner in
 82%, best-of-4 seed 6-joint error 25.4 -> 24.2 mm (one run, three repeats).  By default the palm frame,
 the rigid starts, their ranking and the Levenberg-Marquardt solve run as numba-compiled loops
-(``_init_kernel``, ``InitConfig.backend``): on the 30-frame clip 2.0 -> 0.8 ms alone and about 2.7 ->
-1.5 ms in the tracker, the same float32 poses on every frame.  The numpy functions here stay as the
+(``_init_kernel``, ``InitConfig.backend``): on the 30-frame clip 2.0 -> 0.6 ms alone and about 2.7 ->
+1.1 ms in the tracker, the same float32 poses on every frame.  The numpy functions here stay as the
 reference they are tested against.
 """
 from __future__ import annotations
@@ -81,10 +81,10 @@ class InitConfig:
     finger_length_mm: length of the segment used to anchor each finger's direction in the rigid start.
     single_thread: run torch with one intra-op thread during the solve (restored after); see
         ``_single_thread``.  Turn off if other Python threads use torch at the same time.
-    backend: "numba" runs the ranking of the starts and the Levenberg-Marquardt solve as compiled loops
-        (``_init_kernel``; the first call in a new environment compiles them, a few seconds, then they
-        are cached on disk); "numpy" is the reference solver, the same maths in array operations (a test
-        holds the two together to 1e-9).
+    backend: "numba" runs the palm frame, the rigid starts, their ranking and the Levenberg-Marquardt
+        solve as compiled loops (``_init_kernel``; the first call in a new environment compiles them,
+        ~10-20 s, then they load from the on-disk cache); "numpy" is the reference solver, the same maths
+        in array operations (a test holds the two together to 1e-9).
     """
 
     w_dir: float = 20.0

@@ -181,7 +181,9 @@ def _distance_px(mask: torch.Tensor, cfg: ObservationConfig) -> torch.Tensor:
     if cfg.backend == "opencv":
         # the exact transform, compiled (_kernels.distance_to_mask): bitwise OpenCV's DIST_MASK_PRECISE
         # of ~mask with its squared distances snapped to integers (which also made OpenCV's
-        # multi-threaded result deterministic); 165 -> 40 us on a hand crop, OpenCV's set-up dominating
+        # multi-threaded result deterministic).  Alone, in a loop over one crop, it is slower (426 vs
+        # 264 us on 162 x 171); inside observe, with the full-frame pass below, the frame is faster
+        # (1.13 vs 1.19 ms, two alternating runs over the clip): OpenCV's two threads wake for each call
         return torch.from_numpy(_kernels.distance_to_mask(mask.numpy()))
     return kornia.contrib.distance_transform(mask[None, None].float())[0, 0]
 
@@ -192,8 +194,8 @@ def _apply_cut(d: np.ndarray, camera: Camera, normal, point) -> np.ndarray:
     The point of pixel (u, v) is z * r(u, v) with r = ((u - cx) / fx, (v - cy) / fy, 1), so the test
     (z r - p0) . n > 0 is z * (a_u + b_v + n_z) > p0 . n with a_u, b_v per column and row: one pass
     over the image instead of gathering and back-projecting every valid pixel (0.7 -> 0.1 ms), in place
-    (``d`` is observe's own copy), compiled: numpy's float64 temporaries of the frame cost 0.1 ms more.
-    Missing pixels are 0 either way."""
+    (``d`` is observe's own copy) and compiled: numpy's three float64 temporaries of the frame cost more
+    (226 -> 28 us).  Missing pixels are 0 either way."""
     n = np.asarray(normal, dtype=np.float32).astype(np.float64)
     p0 = np.asarray(point, dtype=np.float32).astype(np.float64)
     h, w = d.shape
