@@ -131,16 +131,21 @@ def test_reference_finger_defaults_follow_the_model():
     assert big.finger_length_mm == pytest.approx(1.1 * length, rel=1e-4)
 
 
+def _mask_graphs(frames, cfg):
+    """(mask-metric graph, flat pixel ids, mm^2 per node) of each observation's downsampled hand."""
+    for obs, _ in frames:
+        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
+        g, _, flat = _graph(grid, False, cfg.depth_jump_mm)
+        z = grid.points.reshape(-1, 3)[flat, 2]
+        yield g, flat, (z / grid.camera.fx) * (z / grid.camera.fy)
+
+
 def test_segment_growth_on_a_truncated_geodesic_map_is_exact_or_asks_for_more(open_frames, cfg):
     """The XY rounds search each geodesic map only as far as they must (``known``); the growth must then
     either give exactly what the full map gives or return None (and the caller searches further)."""
     rng = np.random.default_rng(0)
     answered = refused = 0
-    for obs, _ in open_frames[:8]:
-        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
-        g, _, flat = _graph(grid, False, cfg.depth_jump_mm)
-        z = grid.points.reshape(-1, 3)[flat, 2]
-        area = (z / grid.camera.fx) * (z / grid.camera.fy)
+    for g, flat, area in _mask_graphs(open_frames[:8], cfg):
         for src in rng.choice(flat.size, 6, replace=False):
             full = _grow_segment(_geodesic(g, int(src), limit=_growth_reach(cfg)), area, cfg)
             for known in (5.0, 10.0, 15.0, 40.0, 70.0, 100.0):
@@ -163,11 +168,7 @@ def test_compiled_growth_test_is_the_histogram_it_replaced(open_frames, cfg):
     band = max(cfg.band * L, 2.0)
     nb, nband = int(np.ceil(cfg.max_grow * L + band)) + 1, int(round(band))
     found = checked = 0
-    for obs, _ in open_frames[:8]:
-        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
-        g, _, flat = _graph(grid, False, cfg.depth_jump_mm)
-        z = grid.points.reshape(-1, 3)[flat, 2]
-        area = (z / grid.camera.fx) * (z / grid.camera.fy)
+    for g, flat, area in _mask_graphs(open_frames[:8], cfg):
         for src in range(0, flat.size, 37):
             for limit in (np.inf, 30.0):
                 gk = _geodesic(g, src, limit)
