@@ -1,6 +1,9 @@
-"""Single-source shortest paths over the finger detector's pixel graph (``fingers._geodesic``), compiled.
+"""The finger detector's compiled loops (numba), each bitwise the code it replaced (tests/test_detect.py):
+single-source shortest paths over the pixel graph (``fingers._geodesic``), the mask metric's graph
+(``fingers._graph``), the segment growth test (``fingers._grow_segment``) and the palm split
+(``fingers.detect_fingers``).
 
-scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any work, and the
+Shortest paths: scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any work, and the
 detector runs seven searches per frame over ~1,500 nodes, most of them stopped early by a distance
 limit (then the validation is most of the call).  This is the same algorithm on the same CSR arrays,
 with an indexed binary heap instead of scipy's Fibonacci heap.  The
