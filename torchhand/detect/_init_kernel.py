@@ -31,6 +31,17 @@ def kinematics_arrays(kin) -> tuple:
 
 
 @njit(cache=True, fastmath=False)
+def _matmul(A, B, out):
+    """out = A @ B for small matrices, each entry summed in index order."""
+    for a in range(out.shape[0]):
+        for col in range(out.shape[1]):
+            acc = 0.0
+            for b in range(A.shape[1]):
+                acc += A[a, b] * B[b, col]
+            out[a, col] = acc
+
+
+@njit(cache=True, fastmath=False)
 def _forward(R, t, ang, geom, tips, dirs, base, axes, normal):
     """One hypothesis: R (3, 3), t (3,), ang (10,) -> fills tips, dirs, base (5, 3), axes (5, 2, 3) (abduction,
     flexion axis, world frame) and normal (3,).  ``StraightFingerKinematics.forward`` for B = 1."""
@@ -39,47 +50,28 @@ def _forward(R, t, ang, geom, tips, dirs, base, axes, normal):
     hand = np.empty((3, 5))  # columns: tip offset, finger axis, flexion axis, base point, abduction axis
     inner = np.empty((3, 3))
     tmp = np.empty((3, 3))
-    w = np.empty(5)
+    world = np.empty((3, 5))
     for i in range(_NF):
         for j in range(2):
             s, co = math.sin(ang[2 * i + j]), math.cos(ang[2 * i + j])
             for a in range(3):
                 for b in range(3):
                     rot[j, a, b] = (1.0 if a == b else 0.0) + s * K[i, j, a, b] + (1.0 - co) * K2[i, j, a, b]
-        for a in range(3):  # inner = [Rflex @ local (tip, axis), k_flex]
-            for col in range(2):
-                acc = 0.0
-                for b in range(3):
-                    acc += rot[1, a, b] * local[i, b, col]
-                inner[a, col] = acc
-            inner[a, 2] = k_flex[i, a]
-        for a in range(3):  # tmp = Rabd @ inner
-            for col in range(3):
-                acc = 0.0
-                for b in range(3):
-                    acc += rot[0, a, b] * inner[b, col]
-                tmp[a, col] = acc
-        for a in range(3):  # hand = [base_R @ tmp, base_t, k_abd]
-            for col in range(3):
-                acc = 0.0
-                for b in range(3):
-                    acc += base_R[i, a, b] * tmp[b, col]
-                hand[a, col] = acc
-            hand[a, 3] = base_t[i, a]
-            hand[a, 4] = k_abd[i, a]
+        _matmul(rot[1], local[i], inner[:, :2])  # inner = [Rflex @ local (tip, axis), k_flex]
+        inner[:, 2] = k_flex[i]
+        _matmul(rot[0], inner, tmp)
+        _matmul(base_R[i], tmp, hand[:, :3])  # hand = [base_R @ Rabd @ inner, base_t, k_abd]
+        hand[:, 3] = base_t[i]
+        hand[:, 4] = k_abd[i]
+        _matmul(R, hand, world)
         nd = 0.0
         for a in range(3):
-            for col in range(5):
-                acc = 0.0
-                for b in range(3):
-                    acc += R[a, b] * hand[b, col]
-                w[col] = acc
-            base[i, a] = scale * w[3] + t[a]
-            tips[i, a] = scale * w[0] + base[i, a]
-            dirs[i, a] = w[1]
-            axes[i, 0, a] = w[4]
-            axes[i, 1, a] = w[2]
-            nd += w[1] * w[1]
+            base[i, a] = scale * world[a, 3] + t[a]
+            tips[i, a] = scale * world[a, 0] + base[i, a]
+            dirs[i, a] = world[a, 1]
+            axes[i, 0, a] = world[a, 4]
+            axes[i, 1, a] = world[a, 2]
+            nd += world[a, 1] * world[a, 1]
         nd = math.sqrt(nd)
         for a in range(3):
             dirs[i, a] /= nd
@@ -219,14 +211,13 @@ def _exp_so3_left(w, R, out):
     x, y, z = w[0] / th, w[1] / th, w[2] / th
     K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     s, c1 = math.sin(th), 1.0 - math.cos(th)
+    KK = np.empty((3, 3))
+    _matmul(K, K, KK)
     E = np.empty((3, 3))
     for a in range(3):
         for b in range(3):
-            kk = K[a, 0] * K[0, b] + K[a, 1] * K[1, b] + K[a, 2] * K[2, b]
-            E[a, b] = (1.0 if a == b else 0.0) + s * K[a, b] + c1 * kk
-    for a in range(3):
-        for b in range(3):
-            out[a, b] = E[a, 0] * R[0, b] + E[a, 1] * R[1, b] + E[a, 2] * R[2, b]
+            E[a, b] = (1.0 if a == b else 0.0) + s * K[a, b] + c1 * KK[a, b]
+    _matmul(E, R, out)
 
 
 @njit(cache=True, fastmath=False, nogil=True)
