@@ -59,17 +59,16 @@ def distance_to_mask(mask):
             fq = g[v, q]
             if fq >= big:
                 continue
+            s = -np.inf  # where q's parabola passes the envelope's last one (none yet: everywhere)
             while k >= 0:
                 p = site[k]
                 s = ((fq + q * q) - (g[v, p] + p * p)) / (2.0 * (q - p))
-                if s <= start[k]:
-                    k -= 1
-                else:
+                if s > start[k]:
                     break
+                k -= 1  # never below 0: start[0] is -inf
             k += 1
             site[k] = q
-            start[k] = -np.inf if k == 0 else ((fq + q * q) - (g[v, site[k - 1]] + site[k - 1] ** 2)) / (
-                2.0 * (q - site[k - 1]))
+            start[k] = s
         j = 0
         for u in range(w):
             while j < k and start[j + 1] < u:
