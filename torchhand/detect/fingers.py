@@ -287,8 +287,8 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float, compiled: bool = True):
     """
     m = grid.mask
     h, w = m.shape
+    step = np.hypot(_STEPS[:, 0], _STEPS[:, 1]) / (2.0 * grid.camera.fx)  # mm per unit depth, mask metric
     if compiled and not surface:
-        step = np.hypot(_STEPS[:, 0], _STEPS[:, 1]) / (2.0 * grid.camera.fx)
         indptr, indices, data, ids, flat = _mask_graph(m, np.ascontiguousarray(grid.depth), _STEPS, step)
         return _CSR(indptr, indices, data), ids, flat
     ids = np.full((h + 2, w + 2), -1, dtype=np.int32)
@@ -308,7 +308,6 @@ def _graph(grid: _Grid, surface: bool, jump_mm: float, compiled: bool = True):
         pp = np.pad(grid.points, ((1, 1), (1, 1), (0, 0))).reshape(-1, 3)
         wt = np.linalg.norm(pp[nbr] - pp[fp][:, None], axis=-1)
     else:  # the pixel step in mm at the pair's depth (the paper's mask geodesic)
-        step = np.hypot(_STEPS[:, 0], _STEPS[:, 1]) / (2.0 * grid.camera.fx)
         wt = step * (z + zn)
     data = wt[ok].astype(np.float64) + 1e-3  # no zero-length edges (scipy's csgraph, used first, dropped them)
     indptr = np.zeros(n + 1, dtype=np.int32)

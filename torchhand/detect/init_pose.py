@@ -535,7 +535,7 @@ def _levenberg_marquardt(prob: _Problem, R, t, ang, lo, hi, cfg: InitConfig):
     if prob.backend == "numba":
         from . import _init_kernel as K
 
-        R, t, ang = (np.ascontiguousarray(x, dtype=np.float64).copy() for x in (R, t, ang))
+        R, t, ang = (np.array(x, dtype=np.float64, order="C") for x in (R, t, ang))  # own copies: updated in place
         e = K.levenberg_marquardt(R, t, ang, lo, hi, prob.t_obs, prob.d_obs, prob.n_obs, prob.c, prob.w_e,
                                   prob.w_prior_rows, prob.eps, prob.kin.kernel_geometry, cfg.iters, cfg.damping)
         return R, t, ang, e
