@@ -222,6 +222,48 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
     assert np.isinf(_geodesic(csr, 0)).any() and checked > 300
 
 
+def test_xy_round_helpers_are_the_numpy_calls_they_replaced(open_frames, cfg):
+    """The XY round's segment selection (``segment_pixels``, numba), its float32 means (``_mean0``) and PCA
+    (``_pca_direction`` through numpy's eigh kernel) against the numpy calls they replaced, bitwise: real
+    geodesic maps with random claimed pixels and cuts, and random point sets of 4-300 points.  Both
+    outcomes of the segment test occur."""
+    from torchhand.detect._geodesic_kernel import segment_pixels
+    from torchhand.detect.fingers import _mean0, _pca_direction
+
+    rng = np.random.default_rng(3)
+    kept = dropped = 0
+    for g, flat, _ in _mask_graphs(open_frames[:6], cfg):
+        for src in range(0, flat.size, 53):
+            gk = _geodesic(g, src)
+            fin = np.sort(gk[np.isfinite(gk)])
+            for cut in (5.0, float(fin[fin.size // 3]), 90.0):  # the middle one ties a node's distance
+                taken = rng.random(flat.size) < rng.choice([0.0, 0.2, 0.9])
+                cand = np.flatnonzero(gk < cut)
+                claimed = taken[cand]
+                idx = cand[~claimed]
+                want = cand.size < 4 or np.count_nonzero(claimed) / cand.size > cfg.max_overlap or idx.size < 4
+                status, got, tip = segment_pixels(gk, cut, taken, cfg.max_overlap, cfg.tip_window_mm)
+                assert bool(status) == want
+                if not want:
+                    assert np.array_equal(got, idx) and np.array_equal(tip, idx[gk[idx] < cfg.tip_window_mm])
+                kept += not want
+                dropped += want
+    assert kept > 20 and dropped > 20
+    for _ in range(300):
+        pts = (rng.normal(size=(int(rng.integers(4, 300)), 3)) * [10, 30, 5] + [0, 0, 350]).astype(np.float32)
+        mu = _mean0(pts)
+        assert mu.dtype == np.float32 and np.array_equal(mu, pts.mean(0))
+        off = pts - mu
+        towards = off[0]
+        _, vecs = np.linalg.eigh(off.T @ off)
+        d = vecs[:, -1]
+        want = d if d @ towards >= 0 else -d
+        got = _pca_direction(off, towards)
+        # the products downstream see the same vector: values, dtype and (strided) layout
+        assert np.array_equal(got, want) and got.strides == want.strides
+        assert np.array_equal(off @ got, off @ want)
+
+
 def test_compiled_palm_split_is_the_array_form_it_replaced(open_frames, cfg):
     """``split_hand`` (numba) against the numpy form it replaced: every finger's pixels, the palm points
     and the palm mask equal, on the open-hand frames with their detected fingers."""

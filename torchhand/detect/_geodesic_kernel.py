@@ -1,7 +1,7 @@
 """The finger detector's compiled loops (numba), each bitwise the code it replaced (tests/test_detect.py):
 single-source shortest paths over the pixel graph (``fingers._geodesic``), the mask metric's graph
-(``fingers._graph``), the segment growth test (``fingers._grow_segment``) and the palm split
-(``fingers.detect_fingers``).
+(``fingers._graph``), the segment growth test (``fingers._grow_segment``), the segment's pixel selection
+(``fingers._detect_xy``) and the palm split (``fingers.detect_fingers``).
 
 Shortest paths: scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any work, and the
 detector runs seven searches per frame over ~1,500 nodes, most of them stopped early by a distance
@@ -172,3 +172,31 @@ def split_hand(full_mask, label, k, fu, fv, depth, nf, cx, cy, fx, fy):
                 pix[j, 0], pix[j, 1] = uu, vv
                 fill[lab - 1] = j + 1
     return pix, starts, points, palm
+
+
+@njit(cache=True, nogil=True)
+def segment_pixels(gk, cut, taken, max_overlap, tip_window):
+    """The start of an XY round's segment test (``fingers._detect_xy``) in one pass: the segment's nodes
+    are those with gk < cut; the segment is dropped (status 1) when fewer than 4 remain, or when more
+    than ``max_overlap`` of them belong to an earlier finger (``taken``, bool (n,)).  Returns (status,
+    idx the unclaimed nodes in node order, tip the nodes of idx with gk < tip_window); status 0 = go on.
+    The array form it replaced: ``flatnonzero``, a mask, ``count_nonzero`` and two selections."""
+    n = gk.shape[0]
+    idx = np.empty(n, np.int64)
+    size, kept = 0, 0
+    for i in range(n):
+        if gk[i] < cut:
+            size += 1
+            if not taken[i]:
+                idx[kept] = i
+                kept += 1
+    empty = np.empty(0, np.int64)
+    if size < 4 or (size - kept) / size > max_overlap or kept < 4:
+        return 1, empty, empty
+    tip = np.empty(kept, np.int64)
+    nt = 0
+    for j in range(kept):
+        if gk[idx[j]] < tip_window:
+            tip[nt] = idx[j]
+            nt += 1
+    return 0, idx[:kept].copy(), tip[:nt].copy()

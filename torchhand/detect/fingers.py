@@ -40,6 +40,7 @@ from ..sensing.camera import Camera
 from ._geodesic_kernel import dijkstra as _dijkstra
 from ._geodesic_kernel import first_wide as _first_wide
 from ._geodesic_kernel import mask_graph as _mask_graph
+from ._geodesic_kernel import segment_pixels as _segment_pixels
 from ._geodesic_kernel import split_hand as _split_hand
 
 # Index finger of ``HandModel(scale=1.0)``: MCP->tip length at theta = 0 and twice the mean radius of its
@@ -324,10 +325,27 @@ def _geodesic(g: _CSR, src: int, limit: float = np.inf) -> np.ndarray:
     return _dijkstra(g.indptr, g.indices, g.data, int(src), float(limit))
 
 
+def _mean0(a: np.ndarray) -> np.ndarray:
+    """``a.mean(0)`` of a float32 (K, 3) array, bitwise (numpy sums in float32 and divides by the count in
+    float64), without ``mean``'s ~2 us of Python per call (a dozen calls per frame)."""
+    return (np.add.reduce(a, 0).astype(np.float64) / a.shape[0]).astype(a.dtype)
+
+
+try:  # numpy's own eigh kernel: ``np.linalg.eigh`` is this gufunc (float64) behind ~4 us of checks
+    from numpy.linalg._umath_linalg import eigh_lo as _eigh_lo
+except ImportError:  # pragma: no cover - a numpy without the private module
+    _eigh_lo = None
+
+
 def _pca_direction(q: np.ndarray, towards: np.ndarray) -> np.ndarray:
-    """Principal axis of centred points q (K, 3), signed to point along ``towards`` (3,)."""
-    _, vecs = np.linalg.eigh(q.T @ q)
-    d = vecs[:, -1]
+    """Principal axis of centred points q (K, 3) float32, signed to point along ``towards`` (3,)."""
+    C = q.T @ q
+    if _eigh_lo is not None and C.dtype == np.float32:
+        # a column view of the float32 matrix, as ``eigh`` returns it: BLAS rounds the products below
+        # differently for a strided vector than for a contiguous one (tried: one tip moved by an ulp)
+        d = _eigh_lo(C, signature="d->dd")[1].astype(np.float32)[:, -1]
+    else:
+        d = np.linalg.eigh(C)[1][:, -1]
     return d if d @ towards >= 0 else -d
 
 
@@ -336,7 +354,7 @@ def _score(x: float, lo: float, hi: float) -> float:
     bound = hi if x >= 1 else lo
     if bound == 1 or x <= 0:
         return 1.0 if x > 0 else 0.0
-    return float(np.clip(1.0 - abs(math.log(x)) / abs(math.log(bound)), 0.0, 1.0))
+    return min(max(1.0 - abs(math.log(x)) / abs(math.log(bound)), 0.0), 1.0)
 
 
 def _tip_joint(surface_tip: np.ndarray, direction: np.ndarray, cfg: FingerConfig) -> np.ndarray:
@@ -418,19 +436,15 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
             gk = _geodesic(g, p, limit=max(known, _growth_reach(cfg)))
             grown = _grow_segment(gk, area, cfg)
         cut, stopped = grown
-        cand = np.flatnonzero(gk < cut)
-        if not stopped or cand.size < 4:
+        if not stopped:
             continue
-        claimed = taken[cand]
-        if np.count_nonzero(claimed) / cand.size > cfg.max_overlap:
+        # the segment gk < cut; pixels an earlier finger claimed stay with it (its front may have leaked
+        # into this finger)
+        dropped, idx, tip_px = _segment_pixels(gk, cut, taken, cfg.max_overlap, cfg.tip_window_mm)
+        if dropped:
             continue
-        # pixels an earlier finger claimed stay with it (its front may have leaked into this finger)
-        idx = cand[~claimed]
-        if idx.size < 4:
-            continue
-        tip_px = idx[gk[idx] < cfg.tip_window_mm]
         sp = pts[idx]
-        mu = sp.mean(0)
+        mu = _mean0(sp)
         off = sp - mu
         direction = _pca_direction(off, pts[p] - mu)
         # a front that leaked sideways into a touching neighbour leaves a blob off the finger's axis
@@ -440,7 +454,7 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
             idx, sp = idx[keep], sp[keep]
             if idx.size < 4:
                 continue
-            mu = sp.mean(0)
+            mu = _mean0(sp)
             direction = _pca_direction(sp - mu, pts[p] - mu)
         g_seg = gk[idx]
         length = float(g_seg.max())
@@ -463,7 +477,7 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
                 * min(1.0, aspect / (L / W))) ** (1.0 / 3.0)
         if conf < cfg.min_confidence:
             continue
-        tip = _tip_joint(pts[tip_px].mean(0), direction, cfg)
+        tip = _tip_joint(_mean0(pts[tip_px]), direction, cfg)
         taken[idx] = True
         mask = np.zeros(h * w, dtype=bool)
         mask[flat[idx]] = True
