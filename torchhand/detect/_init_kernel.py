@@ -164,15 +164,25 @@ def _normal_equations(t, ang, t_obs, d_obs, n_obs, c, eps, w_prior, tips, dirs, 
     for j in range(2 * _NF):
         J[33 + j, 6 + j] = w_prior[j]
         r[33 + j] = w_prior[j] * ang[j]
+    # J^T J and J^T r over each column's nonzero rows only (~10 of 43; a 16 x 16 system 3x faster): the
+    # skipped terms are exact zeros (J is finite), and adding a zero to the running sum, which starts at
+    # +0.0 and so is never -0.0, leaves it unchanged, so every entry is bitwise the dense loop's
+    rows = np.empty((16, 43), np.int64)
+    count = np.zeros(16, np.int64)
+    for k in range(43):
+        for p in range(16):
+            if J[k, p] != 0.0:
+                rows[p, count[p]] = k
+                count[p] += 1
     for p in range(16):
         acc = 0.0
-        for k in range(43):
-            acc += J[k, p] * r[k]
+        for m in range(count[p]):
+            acc += J[rows[p, m], p] * r[rows[p, m]]
         g[p] = acc
         for q in range(p, 16):
             acc = 0.0
-            for k in range(43):
-                acc += J[k, p] * J[k, q]
+            for m in range(count[p]):
+                acc += J[rows[p, m], p] * J[rows[p, m], q]
             A[p, q] = acc
             A[q, p] = acc
 

@@ -42,6 +42,7 @@ reference they are tested against.
 """
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import time
@@ -239,9 +240,16 @@ def enumerate_assignments(tips: np.ndarray, centre: np.ndarray, cycle: list[int]
     tips (f, 3) detected tips, centre (3,) palm centre, cycle: the model's fingers sorted by image angle
     round the palm with the palm facing the camera.  Returns a list of (assignment tuple, facing).
     """
-    f = len(tips)
     ang = np.arctan2(tips[:, 1] - centre[1], tips[:, 0] - centre[0])
-    order = list(np.argsort(ang, kind="stable"))
+    return list(_enumeration(tuple(int(i) for i in np.argsort(ang, kind="stable")), tuple(cycle)))
+
+
+@functools.lru_cache(maxsize=1024)
+def _enumeration(order: tuple[int, ...], cycle: tuple[int, ...]) -> tuple:
+    """``enumerate_assignments`` given the detected fingers' angular order: a function of the order alone,
+    cached (at most 5! orders x 5 finger counts per cycle; ~40 us a frame for up to 60 hypotheses)."""
+    f = len(order)
+    cycle = list(cycle)
     out, seen = [], set()
     for facing, cyc in (("palm", cycle), ("back", cycle[::-1])):
         for subset in itertools.combinations(range(_NF), f):  # positions along the cycle, kept in order
@@ -254,7 +262,7 @@ def enumerate_assignments(tips: np.ndarray, centre: np.ndarray, cycle: list[int]
                 if key not in seen:
                     seen.add(key)
                     out.append(key)
-    return out
+    return tuple(out)
 
 
 # skew(v).reshape(9) = v @ _SKEW_BASIS: one matmul instead of assembling nine components (17 -> 3 us)
