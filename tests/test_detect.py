@@ -589,3 +589,58 @@ def test_compiled_solver_matches_the_numpy_reference(model, open_frames, cfg):
         assert h["numpy"].assignments == h["numba"].assignments
         assert torch.allclose(h["numpy"].thetas, h["numba"].thetas, atol=1e-5)
         assert torch.allclose(h["numpy"].costs, h["numba"].costs, atol=1e-4)
+
+
+def test_compiled_starts_and_pose_assembly_are_the_array_forms(model, open_frames, cfg):
+    """The initialization's set-up and its last step, compiled (``starts``, ``full_theta``) and sliced
+    (``_Problem.subset``), against the numpy forms they replaced, bitwise: the targets and rigid starts of
+    every hypothesis of the open-hand frames, the pose assembly of random solutions (angles beyond the
+    limits, any fingers undetected, with and without a last pose), and a problem's subset against the
+    problem built from the subset's rows.  Then end to end with the default 8 solved starts: the numba
+    and numpy backends pick the same assignments, poses within 1e-5."""
+    from torchhand.detect import _init_kernel as K
+    from torchhand.detect.init_pose import _full_theta, _palm_frame, _Problem, _rigid_start
+
+    kin = _kinematics(model)
+    checked = 0
+    for obs_, _ in open_frames[:12]:
+        det = detect_fingers(obs_, cfg)
+        if not len(det):
+            continue
+        tips = np.stack([f.tip for f in det]).astype(np.float64)
+        dirs = np.stack([f.direction for f in det]).astype(np.float64)
+        centre, n_obs = _palm_frame(det.palm_points.astype(np.float64))
+        hyps = enumerate_assignments(tips, centre, kin.cycle)
+        A = np.array([h[0] for h in hyps], dtype=np.int64)
+        back = np.array([h[1] == "back" for h in hyps])
+        t_obs, d_obs, active, R, t = K.starts(A, back, tips, dirs, centre, n_obs, kin.rest_tips, kin.rest_dirs,
+                                              kin.palm_centre, kin.palm_radius, kin.normal, kin.scale, 40.0)
+        rows = np.arange(len(A))[:, None]
+        want = np.zeros((len(A), 5, 3)), np.zeros((len(A), 5, 3)), np.zeros((len(A), 5), bool)
+        want[0][rows, A], want[1][rows, A], want[2][rows, A] = tips, dirs, True
+        for a, b in zip((t_obs, d_obs, active), want):
+            assert np.array_equal(a, b)
+        R_ref, t_ref = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, InitConfig(finger_length_mm=40.0))
+        assert np.array_equal(R, R_ref) and np.array_equal(t, t_ref)
+        prob = _Problem(kin, t_obs, d_obs, active, n_obs, InitConfig())
+        keep = np.argsort(prob.costs(R, t, np.zeros((len(A), 10))), kind="stable")[:8]
+        sub, fresh = prob.subset(keep), _Problem(kin, t_obs[keep], d_obs[keep], active[keep], n_obs, InitConfig())
+        for name, value in vars(fresh).items():
+            if isinstance(value, np.ndarray):
+                assert np.array_equal(getattr(sub, name), value), name
+        checked += 1
+    assert checked >= 10
+    rng = np.random.default_rng(5)
+    lo, hi = kin.limits
+    for last in (None, torch.as_tensor(rng.uniform(lo, hi)).float()):
+        q = np.concatenate([rng.normal(0, 100, (40, 3)) + [0, 0, 350], rng.uniform(-3.5, 3.5, (40, 3)),
+                            rng.uniform(-1.5, 2.5, (40, 10))], 1)  # angles beyond the limits too
+        active = rng.random((40, 5)) < 0.5
+        got = _full_theta(kin, q, active, InitConfig(), last)
+        assert np.array_equal(got, _full_theta(kin, q, active, InitConfig(backend="numpy"), last))
+        assert (got >= lo).all() and (got <= hi).all() and (got == lo).any() and (got == hi).any()
+    for obs_, _ in open_frames[:8]:
+        det = detect_fingers(obs_, cfg)
+        h = {be: init_hypotheses(model, obs_, det, InitConfig(backend=be)) for be in ("numpy", "numba")}
+        assert h["numpy"].assignments == h["numba"].assignments and len(h["numba"].assignments) <= 8
+        assert torch.allclose(h["numpy"].thetas, h["numba"].thetas, atol=1e-5)

@@ -320,6 +320,53 @@ def palm_frame(points):
 
 
 @njit(cache=True, fastmath=False, nogil=True)
+def starts(A, back, tips, dirs, centre, n_obs, rest_tips, rest_dirs, palm_centre, palm_radius, normal, scale,
+           length):
+    """Every hypothesis' targets and rigid start (``init_pose._solve`` and ``_rigid_start``), in one call.
+
+    A (B, f) int64 assignments (entry k = model finger of detected finger k), back (B,) bool, tips, dirs
+    (f, 3), centre, n_obs (3,); the straight open hand: rest_tips, rest_dirs (5, 3), palm_centre, normal
+    (3,), palm_radius, scale; length: the direction anchors' distance (mm).  Returns t_obs, d_obs (B, 5, 3)
+    (zero where unassigned), active (B, 5) bool, R (B, 3, 3), t (B, 3).  Each entry is computed with the
+    numpy form's operations in its order (its src / dst broadcasts), so the fit sees the same numbers.
+    """
+    B, f = A.shape
+    t_obs = np.zeros((B, _NF, 3))
+    d_obs = np.zeros((B, _NF, 3))
+    active = np.zeros((B, _NF), np.bool_)
+    P = 2 * f + 2
+    src = np.empty((B, P, 3))
+    dst = np.empty((B, P, 3))
+    sp = np.empty(3)
+    for a in range(3):
+        sp[a] = scale * palm_centre[a]
+    sr = scale * palm_radius
+    for h in range(B):
+        side = -1.0 if back[h] else 1.0
+        for k in range(f):
+            m = A[h, k]
+            active[h, m] = True
+            for a in range(3):
+                t_obs[h, m, a] = tips[k, a]
+                d_obs[h, m, a] = dirs[k, a]
+                src[h, k, a] = rest_tips[m, a]
+                src[h, f + k, a] = rest_tips[m, a] - length * rest_dirs[m, a]
+        for a in range(3):
+            pc = sp[a] + (side * sr) * normal[a]
+            src[h, 2 * f, a] = pc
+            src[h, 2 * f + 1, a] = pc + (side * length) * normal[a]
+        for k in range(f):
+            for a in range(3):
+                dst[h, k, a] = tips[k, a]
+                dst[h, f + k, a] = tips[k, a] - length * dirs[k, a]
+        for a in range(3):
+            dst[h, 2 * f, a] = centre[a]
+            dst[h, 2 * f + 1, a] = centre[a] + length * n_obs[a]
+    R, t = rigid_fit(src, dst)
+    return t_obs, d_obs, active, R, t
+
+
+@njit(cache=True, fastmath=False, nogil=True)
 def rigid_fit(src, dst):
     """Least-squares rigid motion taking src to dst, per hypothesis: src, dst (B, P, 3) -> R (B, 3, 3), t (B, 3)
     with dst ~ src @ R^T + t.  The numpy solver's Kabsch SVD (``init_pose._kabsch``) here as Horn's
@@ -368,3 +415,24 @@ def rigid_fit(src, dst):
                 acc += dst[h, p, a] - (src[h, p, 0] * Rh[a, 0] + src[h, p, 1] * Rh[a, 1] + src[h, p, 2] * Rh[a, 2])
             t[h, a] = acc / P
     return R, t
+
+
+@njit(cache=True, fastmath=False, nogil=True)
+def full_theta(q, active, free, finger_cols, other, lo, hi):
+    """``init_pose._full_theta`` after its defaults: q (B, 16) the solved DOFs, active (B, 5) bool, free
+    (16,) their columns, finger_cols (20,) the finger-major columns of the 5 x 4 finger angles, other
+    (26,) the undetected fingers' angles -> theta (B, 26), clamped into [lo, hi] (np.clip's order: max,
+    then min)."""
+    B = q.shape[0]
+    n = other.shape[0]
+    theta = np.empty((B, n))
+    for h in range(B):
+        row = np.zeros(n)
+        for j in range(free.shape[0]):
+            row[free[j]] = q[h, j]
+        for i in range(finger_cols.shape[0]):
+            if not active[h, i // 4]:
+                row[finger_cols[i]] = other[finger_cols[i]]
+        for j in range(n):
+            theta[h, j] = min(max(row[j], lo[j]), hi[j])
+    return theta

@@ -312,6 +312,15 @@ class _Problem:
         self._J0 = None
         self.backend = cfg.backend
 
+    def subset(self, keep: np.ndarray) -> "_Problem":
+        """The problem of hypotheses ``keep`` only (their rows of every per-hypothesis array)."""
+        sub = object.__new__(_Problem)
+        sub.__dict__.update(self.__dict__)
+        for name in ("t_obs", "d_obs", "w_prior_rows", "c", "w_e"):
+            setattr(sub, name, getattr(self, name)[keep])
+        sub._J0 = None
+        return sub
+
     @property
     def J0(self) -> np.ndarray:
         """The constant part of the Jacobian (B, 43, 16): translation and prior rows (numpy solver only)."""
@@ -421,24 +430,30 @@ def _solve(model, obs, fingers, cfg: InitConfig, assignments, palm_points, last)
     else:
         hyps = [(tuple(int(i) for i in a), facing) for a in assignments for facing in ("palm", "back")]
     B = len(hyps)
-    f = len(fl)
     A = np.array([h[0] for h in hyps], dtype=np.int64)  # (B, f)
     back = np.array([h[1] == "back" for h in hyps])
-    t_obs = np.zeros((B, _NF, 3))
-    d_obs = np.zeros((B, _NF, 3))
-    active = np.zeros((B, _NF), dtype=bool)
-    rows = np.arange(B)[:, None]
-    t_obs[rows, A] = tips
-    d_obs[rows, A] = dirs
-    active[rows, A] = True
-    R, t = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg)
+    if cfg.backend == "numba":  # the targets and the rigid starts in one compiled call
+        from ._init_kernel import starts
+
+        t_obs, d_obs, active, R, t = starts(A, back, tips, dirs, centre, n_obs, kin.rest_tips, kin.rest_dirs,
+                                            kin.palm_centre, kin.palm_radius, kin.normal, kin.scale,
+                                            float(cfg.finger_length_mm))
+    else:
+        t_obs = np.zeros((B, _NF, 3))
+        d_obs = np.zeros((B, _NF, 3))
+        active = np.zeros((B, _NF), dtype=bool)
+        rows = np.arange(B)[:, None]
+        t_obs[rows, A] = tips
+        d_obs[rows, A] = dirs
+        active[rows, A] = True
+        R, t = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg)
     lo, hi = kin.free_limits
     ang = np.clip(np.zeros((B, 2 * _NF)), lo, hi)
     prob = _Problem(kin, t_obs, d_obs, active, n_obs, cfg)
     if assignments is None and cfg.max_solved is not None and B > cfg.max_solved:
         keep = np.argsort(prob.costs(R, t, ang), kind="stable")[: cfg.max_solved]
         hyps, active, R, t, ang = [hyps[i] for i in keep], active[keep], R[keep], t[keep], ang[keep]
-        prob = _Problem(kin, t_obs[keep], d_obs[keep], active, n_obs, cfg)
+        prob = prob.subset(keep)
     t1 = time.perf_counter()
     R, t, ang, e = _levenberg_marquardt(prob, R, t, ang, lo, hi, cfg)
     t2 = time.perf_counter()
@@ -583,6 +598,10 @@ def _full_theta(kin: StraightFingerKinematics, q: np.ndarray, active: np.ndarray
     else:
         other = np.zeros(NUM_DOF)
         other[kin.curl_cols] = np.asarray(cfg.curl)[:, None] * hi[kin.curl_cols]
+    if cfg.backend == "numba":
+        from ._init_kernel import full_theta
+
+        return full_theta(np.ascontiguousarray(q), active, kin.free, kin.finger_cols, other, lo, hi)
     theta = np.zeros((q.shape[0], NUM_DOF))
     theta[:, kin.free] = q
     keep = np.ones(theta.shape, dtype=bool)
