@@ -12,9 +12,11 @@ over a long run (in a fresh process that only tracks, and in this one); PSO (128
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -28,15 +30,23 @@ import torch
 PAPER_MS = {"preprocess": 2.0, "detect": 2.0, "init": 1.0, "optimize": 35.0}
 
 
-def _clip(frames: int):
+def _clip(frames: int, directory=None):
+    """The synthetic subject-1 clip: (depths, joints, poses, its directory).  Rendered into a new temporary
+    directory (removed when this process exits), or read from ``directory`` where an earlier call put it."""
     from torchhand.data.msra14 import open_subject
     from torchhand.synth.dataset import synthesize_subject
 
-    d = Path(tempfile.mkdtemp(prefix="torchhand_bench_"))
-    synthesize_subject(d, "Subject1", frames=f"0:{frames}", scale=1.1, noise=True, seed=0, progress=False)
+    if directory is None:
+        d = Path(tempfile.mkdtemp(prefix="torchhand_bench_"))
+        atexit.register(shutil.rmtree, d, True)
+        synthesize_subject(d, "Subject1", frames=f"0:{frames}", scale=1.1, noise=True, seed=0, progress=False)
+    else:
+        d = Path(directory)
     sub = open_subject(d, "Subject1")
     poses = torch.as_tensor(np.load(d / "Subject1" / "poses.npy"))
-    return [sub.depth(i) for i in range(len(sub))], sub.joints, poses
+    if len(sub) != frames:
+        raise ValueError(f"{d} holds a {len(sub)}-frame clip, not {frames} frames")
+    return [sub.depth(i) for i in range(len(sub))], sub.joints, poses, d
 
 
 def _track(cfg, depths, joints, poses, cycles: int = 1, rss: bool = False):
@@ -141,6 +151,9 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--memory-only", action="store_true",
                    help="only the memory run, in this process; prints its JSON (what the full run spawns)")
+    p.add_argument("--clip-dir", default=None,
+                   help="read the clip from this directory instead of rendering it (the full run passes its own "
+                        "to the --memory-only process)")
     a = p.parse_args(argv)
     frames = a.frames or (6 if a.quick else 30)
     long_frames = a.long or (24 if a.quick else 1000)
@@ -151,7 +164,7 @@ def main(argv=None) -> int:
     from torchhand.cost import ObservationTensors
     from torchhand.tracker import wrist_cut_plane
 
-    depths, joints, poses = _clip(frames)
+    depths, joints, poses, clip_dir = _clip(frames, a.clip_dir)
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
     base = replace(base, optim=replace(base.optim, compile=False))  # the eager reference; compiled below
     if a.memory_only:
@@ -247,7 +260,7 @@ def main(argv=None) -> int:
     # where every variant above has been compiled too
     out.update(_memory(run_cfg, depths, joints, poses, max(1, long_frames // frames), frames))
     cmd = [sys.executable, __file__, "--memory-only", "--frames", str(frames), "--long", str(long_frames),
-           "--threads", str(a.threads)] + (["--no-compile"] if a.no_compile else [])
+           "--threads", str(a.threads), "--clip-dir", str(clip_dir)] + (["--no-compile"] if a.no_compile else [])
     fresh = subprocess.run(cmd, capture_output=True, text=True, check=True)
     out["memory_fresh_process"] = json.loads(fresh.stdout.strip().splitlines()[-1])
 
