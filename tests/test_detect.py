@@ -264,6 +264,49 @@ def test_xy_round_helpers_are_the_numpy_calls_they_replaced(open_frames, cfg):
         assert np.array_equal(off @ got, off @ want)
 
 
+def test_z_tip_choice_is_the_loop_it_replaced():
+    """``separated`` (numba) keeps the candidates the detector's loop keeps (each farther than the
+    separation from every one kept before, ``np.linalg.norm`` in float32, up to the limit) on random
+    clouds at every density, and reports the ties it cannot decide in float64: a pair exactly at the
+    separation is flagged, and the loop's answer is then the detector's."""
+    from torchhand.detect._geodesic_kernel import separated
+
+    def loop(pts, sep, limit):
+        kept = []
+        for i in range(len(pts)):
+            if len(kept) >= limit:
+                break
+            if not any(np.linalg.norm(pts[i] - pts[j]) < sep for j in kept):
+                kept.append(i)
+        return kept
+
+    rng = np.random.default_rng(8)
+    sizes = set()
+    for _ in range(400):
+        m = int(rng.integers(0, 40))
+        pts = (rng.normal(0, rng.choice([3.0, 15.0, 60.0]), (m, 3)) + [0, 0, 400]).astype(np.float32)
+        sep, limit = float(rng.choice([5.0, 12.0, 30.0])), int(rng.integers(1, 8))
+        got, ambiguous = separated(pts, sep, limit)
+        assert not ambiguous and got.tolist() == loop(pts, sep, limit)
+        sizes.add(len(got))
+    assert {0, 1} < sizes and max(sizes) >= 5
+    pts = np.array([[0, 0, 400], [10, 0, 400], [3, 4, 400]], np.float32)  # the third is 5 mm from the first
+    assert separated(pts, 5.0, 5)[1] and not separated(pts, 4.0, 5)[1]
+    assert separated(pts, 4.0, 5)[0].tolist() == loop(pts, 4.0, 5) == [0, 1, 2]
+
+
+def test_z_detector_fallback_gives_the_same_fingers(model, cfg, monkeypatch):
+    """The Z detector's float32 loop, used when the compiled choice reports a tie, finds the same fingers
+    (a pointing finger among curled ones, and an open hand with fingers in the image plane)."""
+    import torchhand.detect.fingers as F
+
+    frames = [observe(render(model, pointing(model))[0], CAM), observe(render(model, open_hands(model, 1, 2)[0])[0], CAM)]
+    want = [[(f.kind, f.tip.tolist(), f.direction.tolist()) for f in detect_fingers(o, cfg)] for o in frames]
+    monkeypatch.setattr(F, "_separated", lambda *a: (np.zeros(0, np.int64), True))
+    got = [[(f.kind, f.tip.tolist(), f.direction.tolist()) for f in detect_fingers(o, cfg)] for o in frames]
+    assert got == want and any(k == "z" for k, _, _ in want[0])
+
+
 def test_compiled_palm_split_is_the_array_form_it_replaced(open_frames, cfg):
     """``split_hand`` (numba) against the numpy form it replaced: every finger's pixels, the palm points
     and the palm mask equal, on the open-hand frames with their detected fingers."""

@@ -200,3 +200,36 @@ def segment_pixels(gk, cut, taken, max_overlap, tip_window):
             tip[nt] = idx[j]
             nt += 1
     return 0, idx[:kept].copy(), tip[:nt].copy()
+
+
+@njit(cache=True, nogil=True)
+def separated(points, min_dist, limit):
+    """The Z detector's choice of tip candidates (``fingers._detect_z``): walk ``points`` (m, 3) float32 in
+    order and keep each one farther than ``min_dist`` from every point kept so far, until ``limit`` are
+    kept.  Returns (their indices, ambiguous).  The detector's test is ``np.linalg.norm(p - q) <
+    min_dist`` in float32 (BLAS's rounding); this measures the float32 differences exactly in float64,
+    which decides the same wherever the distance is not within 1e-5 relative of ``min_dist`` (float32's
+    rounding of a 3-term sum and a root is below 1e-6).  ``ambiguous``: some pair fell inside that band,
+    and the caller must decide with the detector's own test."""
+    m = points.shape[0]
+    kept = np.empty(min(m, max(limit, 0)), np.int64)
+    nk = 0
+    for i in range(m):
+        if nk >= limit:
+            break
+        far = True
+        for j in range(nk):
+            s = 0.0
+            for a in range(3):
+                d = np.float64(points[i, a] - points[kept[j], a])
+                s += d * d
+            dist = np.sqrt(s)
+            if abs(dist - min_dist) <= 1e-5 * min_dist:
+                return kept[:nk].copy(), True
+            if dist < min_dist:
+                far = False
+                break
+        if far:
+            kept[nk] = i
+            nk += 1
+    return kept[:nk].copy(), False

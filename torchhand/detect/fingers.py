@@ -41,6 +41,7 @@ from ._geodesic_kernel import dijkstra as _dijkstra
 from ._geodesic_kernel import first_wide as _first_wide
 from ._geodesic_kernel import mask_graph as _mask_graph
 from ._geodesic_kernel import segment_pixels as _segment_pixels
+from ._geodesic_kernel import separated as _separated
 from ._geodesic_kernel import split_hand as _split_hand
 
 # Index finger of ``HandModel(scale=1.0)``: MCP->tip length at theta = 0 and twice the mean radius of its
@@ -516,18 +517,25 @@ def _detect_z(grid: _Grid, cfg: FingerConfig, taken: np.ndarray):
     near_taken = cv2.dilate(taken.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     cand = np.flatnonzero(local_min & ~near_taken)
     cand = cand[np.argsort(d.flat[cand], kind="stable")]
-    tried: list[np.ndarray] = []
+    # the tips tried: from the deepest candidate on, each one far enough from those tried before (which
+    # does not depend on what their fills find), up to z_attempts; compiled, with the loop it replaced
+    # as the fallback where float rounding could decide
+    sep = cfg.z_min_separation * W
+    flat_pts = grid.points.reshape(-1, 3)
+    order, ambiguous = _separated(np.ascontiguousarray(flat_pts[cand]), sep, cfg.z_attempts)
+    if ambiguous:
+        tried: list[np.ndarray] = []
+        order = []
+        for i, flat_i in enumerate(cand):
+            if len(tried) >= cfg.z_attempts:
+                break
+            if not any(np.linalg.norm(flat_pts[flat_i] - q) < sep for q in tried):
+                tried.append(flat_pts[flat_i])
+                order.append(i)
     out = []
-    attempts = 0
-    for flat_i in cand:
-        if attempts >= cfg.z_attempts:
-            break
+    for flat_i in cand[order]:
         v, u = divmod(int(flat_i), w)
         p = grid.points[v, u]
-        if any(np.linalg.norm(p - q) < cfg.z_min_separation * W for q in tried):
-            continue
-        tried.append(p)
-        attempts += 1
         fill = np.zeros((h + 2, w + 2), np.uint8)
         cv2.floodFill(d, fill, (u, v), 0, loDiff=float(far), upDiff=cfg.z_depth_range_mm,
                       flags=4 | cv2.FLOODFILL_FIXED_RANGE | cv2.FLOODFILL_MASK_ONLY | (1 << 8))
