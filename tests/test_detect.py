@@ -223,11 +223,12 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
 
 
 def test_xy_round_helpers_are_the_numpy_calls_they_replaced(open_frames, cfg):
-    """The XY round's segment selection (``segment_pixels``, numba), its float32 means (``_mean0``) and PCA
-    (``_pca_direction`` through numpy's eigh kernel) against the numpy calls they replaced, bitwise: real
-    geodesic maps with random claimed pixels and cuts, and random point sets of 4-300 points.  Both
-    outcomes of the segment test occur."""
-    from torchhand.detect._geodesic_kernel import segment_pixels
+    """The XY round's helpers against the numpy calls they replaced, bitwise: the segment selection
+    (``segment_pixels``) on real geodesic maps with random claimed pixels and cuts (both outcomes occur);
+    the float32 means (``_mean0``), PCA (``_pca_direction``, numpy's eigh kernel) and trim off the axis
+    (``near_axis``) on random point sets of 4-300 points; the length, width areas and claim of random
+    segments (``segment_extent``, ``claim``)."""
+    from torchhand.detect._geodesic_kernel import claim, near_axis, segment_extent, segment_pixels
     from torchhand.detect.fingers import _mean0, _pca_direction
 
     rng = np.random.default_rng(3)
@@ -262,6 +263,24 @@ def test_xy_round_helpers_are_the_numpy_calls_they_replaced(open_frames, cfg):
         # the products downstream see the same vector: values, dtype and (strided) layout
         assert np.array_equal(got, want) and got.strides == want.strides
         assert np.array_equal(off @ got, off @ want)
+        # the trim off the axis, at a bound some offsets reach exactly
+        along = off @ got
+        full = (off * off).sum(1) - along * along
+        trim2 = np.float32(np.sort(full)[len(full) // 2])
+        keep, every = near_axis(off, along, trim2)
+        assert np.array_equal(keep, full <= trim2) and every == (full <= trim2).all() and not every
+    # the segment's length and width areas, and its claim
+    area = rng.random(500).astype(np.float32)
+    for _ in range(200):
+        gk = np.where(rng.random(500) < 0.1, np.inf, rng.random(500) * 80)
+        idx = np.sort(rng.choice(np.flatnonzero(np.isfinite(gk)), int(rng.integers(4, 200)), replace=False))
+        length, cap, wide = segment_extent(gk, idx, area, 7.3)
+        assert length == gk[idx].max() and cap == min(7.3, 0.5 * gk[idx].max())
+        assert np.array_equal(wide, area[idx][gk[idx] >= cap]) and wide.sum() == area[idx][gk[idx] >= cap].sum()
+        taken, flat = rng.random(500) < 0.3, np.sort(rng.choice(2000, 500, replace=False))
+        want_taken, want_mask = taken.copy(), np.zeros(2000, bool)
+        want_taken[idx], want_mask[flat[idx]] = True, True
+        assert np.array_equal(claim(taken, idx, flat, 2000), want_mask) and np.array_equal(taken, want_taken)
 
 
 def test_z_tip_choice_is_the_loop_it_replaced():

@@ -1,7 +1,8 @@
 """The finger detector's compiled loops (numba), each bitwise the code it replaced (tests/test_detect.py):
 single-source shortest paths over the pixel graph (``fingers._geodesic``), the mask metric's graph
-(``fingers._graph``), the segment growth test (``fingers._grow_segment``), the segment's pixel selection
-(``fingers._detect_xy``) and the palm split (``fingers.detect_fingers``).
+(``fingers._graph``), the segment growth test (``fingers._grow_segment``), the XY rounds' segment
+selection, trim, extent and claim (``fingers._detect_xy``), the Z detector's choice of tips
+(``fingers._detect_z``) and the palm split (``fingers.detect_fingers``).
 
 Shortest paths: scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any work, and the
 detector runs seven searches per frame over ~1,500 nodes, most of them stopped early by a distance
@@ -233,3 +234,49 @@ def separated(points, min_dist, limit):
             kept[nk] = i
             nk += 1
     return kept[:nk].copy(), False
+
+
+@njit(cache=True, nogil=True)
+def near_axis(off, along, trim2):
+    """The XY round's trim of a segment (``fingers._detect_xy``): off (n, 3) float32 offsets from the
+    segment's mean, along (n,) float32 their projections on its axis, trim2 float32 -> (keep (n,) bool,
+    whether all are kept), keep = |off|^2 - along^2 <= trim2, every operation in float32 in numpy's order
+    (the squared norm summed left to right, as numpy reduces a row of three)."""
+    n = off.shape[0]
+    keep = np.empty(n, np.bool_)
+    every = True
+    for i in range(n):
+        s = off[i, 0] * off[i, 0] + off[i, 1] * off[i, 1]
+        s = s + off[i, 2] * off[i, 2]
+        keep[i] = s - along[i] * along[i] <= trim2
+        every &= keep[i]
+    return keep, every
+
+
+@njit(cache=True, nogil=True)
+def segment_extent(gk, idx, area, half_width):
+    """The segment's geodesic length and the areas its width is measured on (``fingers._detect_xy``):
+    length = max gk[idx]; cap = min(half_width, length / 2) (the rounded tip, left out); returns (length,
+    cap, the areas of the nodes of idx with gk >= cap, in idx order, for numpy to sum as before)."""
+    length = -np.inf
+    for j in range(idx.shape[0]):
+        length = max(length, gk[idx[j]])
+    cap = min(half_width, 0.5 * length)
+    sel = np.empty(idx.shape[0], area.dtype)
+    k = 0
+    for j in range(idx.shape[0]):
+        if gk[idx[j]] >= cap:
+            sel[k] = area[idx[j]]
+            k += 1
+    return length, cap, sel[:k].copy()
+
+
+@njit(cache=True, nogil=True)
+def claim(taken, idx, flat, size):
+    """An accepted segment's nodes: marks them in ``taken`` (n,) bool, in place, and returns the segment's
+    mask over the crop's ``size`` low-resolution pixels (``flat``: the nodes' flat pixel ids)."""
+    mask = np.zeros(size, np.bool_)
+    for j in range(idx.shape[0]):
+        taken[idx[j]] = True
+        mask[flat[idx[j]]] = True
+    return mask

@@ -37,9 +37,12 @@ import torch
 
 from ..model.layout import FINGERS
 from ..sensing.camera import Camera
+from ._geodesic_kernel import claim as _claim
 from ._geodesic_kernel import dijkstra as _dijkstra
 from ._geodesic_kernel import first_wide as _first_wide
 from ._geodesic_kernel import mask_graph as _mask_graph
+from ._geodesic_kernel import near_axis as _near_axis
+from ._geodesic_kernel import segment_extent as _segment_extent
 from ._geodesic_kernel import segment_pixels as _segment_pixels
 from ._geodesic_kernel import separated as _separated
 from ._geodesic_kernel import split_hand as _split_hand
@@ -264,6 +267,8 @@ def _downsample(depth: np.ndarray, camera: Camera, crop, k: int) -> _Grid:
     return _Grid(z, mask, pts, cam, (ou, ov), k, (u0, v0), full_mask)
 
 
+_NO_PIXELS = np.zeros((0, 2), np.int64)  # a finger's pixels until the palm split fills them in
+_NO_PIXELS.flags.writeable = False
 _STEPS = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)])  # (dv, du)
 
 
@@ -418,7 +423,7 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
     extremal = [c]
     taken = np.zeros(flat.size, dtype=bool)  # nodes of accepted fingers
     out = []
-    trim2 = (cfg.axis_trim * W) ** 2
+    trim2 = np.float32((cfg.axis_trim * W) ** 2)  # numpy compared the float32 values with it in float32
     for _ in range(cfg.xy_rounds):
         p = int(np.argmax(G))
         if G[p] < cfg.min_protrusion * L or len(out) == 5:
@@ -449,18 +454,16 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
         off = sp - mu
         direction = _pca_direction(off, pts[p] - mu)
         # a front that leaked sideways into a touching neighbour leaves a blob off the finger's axis
-        along = off @ direction
-        keep = (off * off).sum(1) - along * along <= trim2
-        if not keep.all():
+        keep, every = _near_axis(off, off @ direction, trim2)
+        if not every:
             idx, sp = idx[keep], sp[keep]
             if idx.size < 4:
                 continue
             mu = _mean0(sp)
             direction = _pca_direction(sp - mu, pts[p] - mu)
-        g_seg = gk[idx]
-        length = float(g_seg.max())
-        cap = min(0.5 * W, 0.5 * length)  # the rounded tip is narrower than the finger
-        width = float(area[idx][g_seg >= cap].sum()) / max(length - cap, 1e-6)
+        # the rounded tip (below cap) is narrower than the finger
+        length, cap, wide = _segment_extent(gk, idx, area, 0.5 * W)
+        width = float(wide.sum()) / max(length - cap, 1e-6)
         # areas are projected, so under the surface metric a finger tilted out of the image plane by t
         # looks cos(t) narrower; under the mask metric it looks cos(t) shorter, and its 3-D extent
         # along the axis is the length (dividing by cos(t) instead would stretch a knuckle's stub)
@@ -479,10 +482,8 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
         if conf < cfg.min_confidence:
             continue
         tip = _tip_joint(_mean0(pts[tip_px]), direction, cfg)
-        taken[idx] = True
-        mask = np.zeros(h * w, dtype=bool)
-        mask[flat[idx]] = True
-        out.append((Finger(tip.astype(np.float64), direction.astype(np.float64), np.zeros((0, 2), np.int64),
+        mask = _claim(taken, idx, flat, h * w)
+        out.append((Finger(tip.astype(np.float64), direction.astype(np.float64), _NO_PIXELS,
                            length, width, float(conf), "xy"), mask.reshape(h, w)))
     ex = np.array([[flat[e] % w, flat[e] // w] for e in extremal], dtype=np.int64).reshape(-1, 2)
     return out, ex
@@ -571,7 +572,7 @@ def _detect_z(grid: _Grid, cfg: FingerConfig, taken: np.ndarray):
         ev = np.linalg.eigvalsh(lateral.T @ lateral / max(len(rp), 1)) if len(rp) > 2 else np.zeros(2)
         width = 4.0 * math.sqrt(max(ev[0], 0.0))  # a disc of radius r has sigma r/2 along any axis
         conf = (min(1.0, fill_frac) * min(1.0, (sector - cfg.z_sector_frac) / (1 - cfg.z_sector_frac) + 0.5)) ** 0.5
-        out.append((Finger(tip, direction, np.zeros((0, 2), np.int64), float(proj.max() - proj.min()), width,
+        out.append((Finger(tip, direction, _NO_PIXELS, float(proj.max() - proj.min()), width,
                            float(np.clip(conf, 0, 1)), "z"), region))
         taken = taken | region
         near_taken = near_taken | region
