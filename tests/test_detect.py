@@ -283,6 +283,38 @@ def test_xy_round_helpers_are_the_numpy_calls_they_replaced(open_frames, cfg):
         assert np.array_equal(claim(taken, idx, flat, 2000), want_mask) and np.array_equal(taken, want_taken)
 
 
+def test_compiled_block_depth_is_the_array_form_it_replaced(open_frames, cfg):
+    """``block_depth`` (numba) against the numpy form it replaced in ``_downsample``, bitwise: mask, depth
+    and back-projected points of the open-hand frames' crops (signed zeros included), and of random block
+    means with half-covered blocks."""
+    import cv2
+
+    from torchhand.detect._geodesic_kernel import block_depth
+
+    def numpy_form(total, frac, u0, v0, fx, fy):
+        mask = frac >= 0.5
+        z = np.where(mask, total / np.maximum(frac, 1e-6), 0.0).astype(np.float32)
+        x = (np.arange(z.shape[1], dtype=np.float32) + u0) / fx
+        y = (np.arange(z.shape[0], dtype=np.float32) + v0) / fy
+        return mask, z, np.stack([x[None, :] * z, y[:, None] * z, z], axis=-1)
+
+    rng = np.random.default_rng(6)
+    cases = []
+    for obs_, _ in open_frames[:6]:
+        d = np.ascontiguousarray(obs_.depth.numpy()[40:200, 60:300], dtype=np.float32)
+        cases.append((cv2.resize(d, (120, 80), interpolation=cv2.INTER_AREA),
+                      cv2.resize((d > 0).astype(np.float32), (120, 80), interpolation=cv2.INTER_AREA)))
+    frac = rng.choice([0.0, 0.25, 0.5, 0.75, 1.0], (50, 70)).astype(np.float32)
+    cases.append(((rng.random((50, 70)) * 400 * frac).astype(np.float32), frac))
+    for total, frac in cases:
+        consts = (np.float32(-40.5 + rng.normal()), np.float32(-30.25), np.float32(120.7), np.float32(120.3))
+        got, want = block_depth(total, frac, *consts), numpy_form(total, frac, *(float(c) for c in consts))
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+            assert np.array_equal(np.signbit(a), np.signbit(b))
+        assert got[0].any() and not got[0].all()
+
+
 def test_z_tip_choice_is_the_loop_it_replaced():
     """``separated`` (numba) keeps the candidates the detector's loop keeps (each farther than the
     separation from every one kept before, ``np.linalg.norm`` in float32, up to the limit) on random

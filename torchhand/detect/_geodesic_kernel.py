@@ -1,5 +1,5 @@
 """The finger detector's compiled loops (numba), each bitwise the code it replaced (tests/test_detect.py):
-single-source shortest paths over the pixel graph (``fingers._geodesic``), the mask metric's graph
+the low-resolution hand from OpenCV's block means (``fingers._downsample``), single-source shortest paths over the pixel graph (``fingers._geodesic``), the mask metric's graph
 (``fingers._graph``), the segment growth test (``fingers._grow_segment``), the XY rounds' segment
 selection, trim, extent and claim (``fingers._detect_xy``), the Z detector's choice of tips
 (``fingers._detect_z``) and the palm split (``fingers.detect_fingers``).
@@ -280,3 +280,26 @@ def claim(taken, idx, flat, size):
         taken[idx[j]] = True
         mask[flat[idx[j]]] = True
     return mask
+
+
+@njit(cache=True, nogil=True)
+def block_depth(total, frac, u0, v0, fx, fy):
+    """The low-resolution hand from OpenCV's block means (``fingers._downsample``): total, frac (h, w)
+    float32, the means of the depth and of the hand mask; u0 = ou - cx, v0 = ov - cy and fx, fy float32
+    (the crop's origin and the low-resolution camera).  Returns (mask = frac >= 0.5, depth z = total /
+    max(frac, 1e-6) on the mask and 0 off it, points (h, w, 3) = (x z, y z, z) with x = (u + u0) / fx),
+    every operation in float32, as numpy did it with float32 arrays and Python scalars."""
+    h, w = total.shape
+    mask = np.empty((h, w), np.bool_)
+    z = np.empty((h, w), np.float32)
+    pts = np.empty((h, w, 3), np.float32)
+    half, tiny = np.float32(0.5), np.float32(1e-6)
+    for i in range(h):
+        y = (np.float32(i) + v0) / fy
+        for j in range(w):
+            x = (np.float32(j) + u0) / fx
+            m = frac[i, j] >= half
+            d = total[i, j] / max(frac[i, j], tiny) if m else np.float32(0.0)
+            mask[i, j], z[i, j] = m, d
+            pts[i, j, 0], pts[i, j, 1], pts[i, j, 2] = x * d, y * d, d
+    return mask, z, pts

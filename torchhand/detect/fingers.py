@@ -37,6 +37,7 @@ import torch
 
 from ..model.layout import FINGERS
 from ..sensing.camera import Camera
+from ._geodesic_kernel import block_depth as _block_depth
 from ._geodesic_kernel import claim as _claim
 from ._geodesic_kernel import dijkstra as _dijkstra
 from ._geodesic_kernel import first_wide as _first_wide
@@ -257,13 +258,10 @@ def _downsample(depth: np.ndarray, camera: Camera, crop, k: int) -> _Grid:
     # INTER_AREA with an integer factor is the exact block mean
     total = cv2.resize(d, (w, h), interpolation=cv2.INTER_AREA)
     frac = cv2.resize(full_mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
-    mask = frac >= 0.5
-    z = np.where(mask, total / np.maximum(frac, 1e-6), 0.0).astype(np.float32)
     cam = camera.scaled(1.0 / k)
     ou, ov = u0 // k, v0 // k
-    x = (np.arange(w, dtype=np.float32) + (ou - cam.cx)) / cam.fx
-    y = (np.arange(h, dtype=np.float32) + (ov - cam.cy)) / cam.fy
-    pts = np.stack([x[None, :] * z, y[:, None] * z, z], axis=-1)
+    f32 = np.float32
+    mask, z, pts = _block_depth(total, frac, f32(ou - cam.cx), f32(ov - cam.cy), f32(cam.fx), f32(cam.fy))
     return _Grid(z, mask, pts, cam, (ou, ov), k, (u0, v0), full_mask)
 
 
@@ -415,7 +413,8 @@ def _detect_xy(grid: _Grid, cfg: FingerConfig, g, ids, flat):
     z = pts[:, 2]
     area = (z / grid.camera.fx) * (z / grid.camera.fy)  # mm^2 seen by each pixel
     # palm centre: deepest pixel inside the silhouette (padding keeps crop borders from counting as edges)
-    m8 = np.pad(grid.mask.astype(np.uint8), 1)
+    m8 = np.zeros((h + 2, w + 2), np.uint8)
+    m8[1:-1, 1:-1] = grid.mask
     dt = cv2.distanceTransform(m8, cv2.DIST_L2, 3)[1:-1, 1:-1]
     c = int(ids.flat[int(np.argmax(dt))])
     G = _geodesic(g, c)
