@@ -351,7 +351,7 @@ def test_z_detector_fallback_gives_the_same_fingers(model, cfg, monkeypatch):
     (a pointing finger among curled ones, and an open hand with fingers in the image plane)."""
     import torchhand.detect.fingers as F
 
-    frames = [observe(render(model, pointing(model))[0], CAM), observe(render(model, open_hands(model, 1, 2)[0])[0], CAM)]
+    frames = [observe(render(model, th)[0], CAM) for th in (pointing(model), open_hands(model, 1, 2)[0])]
     want = [[(f.kind, f.tip.tolist(), f.direction.tolist()) for f in detect_fingers(o, cfg)] for o in frames]
     monkeypatch.setattr(F, "_separated", lambda *a: (np.zeros(0, np.int64), True))
     got = [[(f.kind, f.tip.tolist(), f.direction.tolist()) for f in detect_fingers(o, cfg)] for o in frames]

@@ -1,8 +1,9 @@
 """The finger detector's compiled loops (numba), each bitwise the code it replaced (tests/test_detect.py):
-the low-resolution hand from OpenCV's block means (``fingers._downsample``), single-source shortest paths over the pixel graph (``fingers._geodesic``), the mask metric's graph
-(``fingers._graph``), the segment growth test (``fingers._grow_segment``), the XY rounds' segment
-selection, trim, extent and claim (``fingers._detect_xy``), the Z detector's choice of tips
-(``fingers._detect_z``) and the palm split (``fingers.detect_fingers``).
+the low-resolution hand from OpenCV's block means (``fingers._downsample``), single-source shortest
+paths over the pixel graph (``fingers._geodesic``), the mask metric's graph (``fingers._graph``), the
+segment growth test (``fingers._grow_segment``), the XY rounds' segment selection, trim, extent and
+claim (``fingers._detect_xy``), the Z detector's choice of tips (``fingers._detect_z``) and the palm
+split (``fingers.detect_fingers``).
 
 Shortest paths: scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any work, and the
 detector runs seven searches per frame over ~1,500 nodes, most of them stopped early by a distance
