@@ -171,3 +171,45 @@ def test_compiled_frame_passes_equal_the_array_code_they_replace():
     mask, depth, points, z = _kernels.hand_pixels(d, m, 37, 21, cam.cx, cam.cy, cam.fx, cam.fy)
     assert np.array_equal(mask, mt.numpy()) and np.array_equal(depth, (dt * mt).numpy())
     assert np.array_equal(points, want.numpy()) and np.array_equal(z, want[:, 2].numpy())
+
+
+def test_compiled_segmentation_passes_equal_the_array_code_they_replace():
+    """The segmentation's compiled passes against the numpy code they replaced, bitwise: the usable-depth
+    copy for every compiled dtype (NaN, inf, negative values and -0.0 in the float frames; the numpy form
+    for the others), the positive values, the depth band and its box at a bound that float32 rounds, and
+    the nearest pixel of every connected component."""
+    import cv2
+
+    from torchhand.sensing import _kernels
+    from torchhand.sensing.observation import _COMPILED_DTYPES, as_depth_array
+
+    rng = np.random.default_rng(2)
+    cam = Camera.msra()
+    base = rng.random((cam.height, cam.width)) * 1200 - 100
+    base[rng.random(base.shape) < 0.2] = 0.0
+    for dt in _COMPILED_DTYPES + (np.dtype(np.float16), np.dtype(np.int64)):
+        frame = base.astype(dt)
+        if dt.kind == "f":
+            frame.flat[:4] = [np.nan, np.inf, -np.inf, -0.0]
+        want = frame.astype(np.float32, copy=True)
+        with np.errstate(invalid="ignore"):
+            want[~((want >= 0) & (want < np.inf))] = 0.0
+        got = as_depth_array(frame, cam)
+        assert got.dtype == np.float32 and np.array_equal(got, want) and np.array_equal(np.signbit(got), np.signbit(want))
+    d = as_depth_array(base.astype(np.float32), cam)
+    assert np.array_equal(_kernels.positive_values(d), d[d > 0])
+    for far in (300.1, float(np.float32(512.3)) + 1e-5, 5000.0, 1e-3):
+        d.flat[77] = np.float32(far)  # above or below far itself: numpy compares in float32
+        band, r0, r1, c0, c1 = _kernels.depth_band(d, np.float32(far))
+        want = (d > 0) & (d <= far)
+        assert np.array_equal(band.view(bool), want)
+        if want.any():
+            rows, cols = np.flatnonzero(want.any(1)), np.flatnonzero(want.any(0))
+            assert (r0, r1, c0, c1) == (rows[0], rows[-1] + 1, cols[0], cols[-1] + 1)
+        else:
+            assert r0 == r1 == 0
+    band, r0, r1, c0, c1 = _kernels.depth_band(d, np.float32(300.0))
+    n, labels, _, _ = cv2.connectedComponentsWithStats(band[r0:r1, c0:c1], connectivity=8)
+    sub = np.ascontiguousarray(d[r0:r1, c0:c1])
+    got = _kernels.label_minima(labels, sub, n)
+    assert n > 20 and all(got[i] == sub[labels == i].min() for i in range(n))

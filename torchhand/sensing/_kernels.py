@@ -1,5 +1,7 @@
 """Pixel passes of ``observe`` as compiled loops (numba), each bitwise equal to the array or torch code it
-replaces (tests/test_sensing.py holds them to it).
+replaces (tests/test_sensing.py holds them to it): the usable-depth copy, the segmentation's band and
+component minima, the wrist cut, the hand's pixels and points, the exact distance transform and the
+full-frame distance map.
 
 Why: a 320 x 240 frame is 77k pixels; the array forms pass over it several times and allocate a
 full-frame temporary per step (the wrist cut: three float64 frames, 226 -> 28 us).  The distance
@@ -127,3 +129,63 @@ def hand_pixels(d, m, u0, v0, cx, cy, fx, fy):
                 z[i] = zz
                 i += 1
     return mask, depth, points, z
+
+
+@njit(cache=True, nogil=True)
+def usable_depth(depth):
+    """A float32 copy of ``depth`` (any real dtype) with every unusable value (NaN, inf, negative) set to
+    0, in one pass: numpy's ``astype(float32)`` and ``d[~((d >= 0) & (d < inf))] = 0`` (as_depth_array)."""
+    h, w = depth.shape
+    d = np.empty((h, w), np.float32)
+    for v in range(h):
+        for u in range(w):
+            x = np.float32(depth[v, u])
+            d[v, u] = x if (x >= 0 and x < np.inf) else np.float32(0.0)
+    return d
+
+
+@njit(cache=True, nogil=True)
+def positive_values(d):
+    """d's values > 0 (float32, row-major order): ``d[d > 0]`` (observation._nearest_component)."""
+    h, w = d.shape
+    out = np.empty(h * w, np.float32)
+    n = 0
+    for v in range(h):
+        for u in range(w):
+            if d[v, u] > 0:
+                out[n] = d[v, u]
+                n += 1
+    return out[:n].copy()
+
+
+@njit(cache=True, nogil=True)
+def depth_band(d, far):
+    """The pixels with 0 < d <= far (far float32, as numpy compared the float32 frame with it), as a
+    uint8 0/1 image, and their bounding box (r0, r1, c0, c1), exclusive; r0 = r1 = 0 when there are none."""
+    h, w = d.shape
+    band = np.zeros((h, w), np.uint8)
+    r0, r1, c0, c1 = h, 0, w, 0
+    for v in range(h):
+        for u in range(w):
+            x = d[v, u]
+            if x > 0 and x <= far:
+                band[v, u] = 1
+                r0, r1 = min(r0, v), max(r1, v + 1)
+                c0, c1 = min(c0, u), max(c1, u + 1)
+    if r1 == 0:
+        r0 = c0 = 0
+    return band, r0, r1, c0, c1
+
+
+@njit(cache=True, nogil=True)
+def label_minima(labels, d, n):
+    """The smallest d (float32) of each of the n labels of ``labels`` (int32, the same shape as d): one
+    pass instead of ``d[labels == i].min()`` per label; inf for a label with no pixel."""
+    out = np.full(n, np.inf, np.float32)
+    h, w = d.shape
+    for v in range(h):
+        for u in range(w):
+            i = labels[v, u]
+            if d[v, u] < out[i]:
+                out[i] = d[v, u]
+    return out

@@ -116,9 +116,15 @@ def as_depth_array(depth, camera: Camera) -> np.ndarray:
             f"depth frame is {depth.shape[1]}x{depth.shape[0]} but the camera is {camera.width}x{camera.height}; "
             "pass the matching camera"
         )
+    if depth.dtype in _COMPILED_DTYPES:  # one compiled pass (the array form below: 5 frame passes)
+        return _kernels.usable_depth(depth)
     d = depth.astype(np.float32, copy=True)
     d[~((d >= 0) & (d < np.inf))] = 0.0  # NaN, inf and negative values in two passes
     return d
+
+
+# the depth dtypes as_depth_array converts in one compiled pass (numba compiles one kernel per dtype)
+_COMPILED_DTYPES = tuple(np.dtype(t) for t in (np.float32, np.float64, np.uint16, np.int16, np.int32, np.uint8))
 
 
 def _nearest_component(d: np.ndarray, cfg: ObservationConfig) -> tuple[np.ndarray | None, str | tuple]:
@@ -127,26 +133,24 @@ def _nearest_component(d: np.ndarray, cfg: ObservationConfig) -> tuple[np.ndarra
     labelling would cut thin wristband bridges but also cuts fingers off at thin joints (measured: a
     whole ring finger lost in 6 of 30 open-hand sphere renders), so the tracker instead cuts the forearm
     with a plane across the wrist of its last pose (``observe(cut=...)``)."""
-    valid = d > 0
-    n_valid = int(np.count_nonzero(valid))
+    vals = _kernels.positive_values(d)
+    n_valid = vals.size
     if n_valid < cfg.min_area_px:
         return None, "no depth in the frame" if n_valid == 0 else f"only {n_valid} pixels have depth"
-    vals = d[valid]
     k = min(cfg.near_quantile_px, vals.size - 1)
     near = float(np.partition(vals, k)[k])
-    band = valid & (d <= near + cfg.band_mm)
-    # label only the band's bounding box (components cannot leave it): ~2x less work on a typical frame
-    rows, cols = np.flatnonzero(band.any(1)), np.flatnonzero(band.any(0))
-    band = band.view(np.uint8)
-    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    # the band and its bounding box in one compiled pass; only the box is labelled (components cannot
+    # leave it): ~2x less work on a typical frame.  The bound in float32, as numpy compared with it
+    band, r0, r1, c0, c1 = _kernels.depth_band(d, np.float32(near + cfg.band_mm))
     sub_d = d[r0:r1, c0:c1]
     n, labels, stats, _ = cv2.connectedComponentsWithStats(band[r0:r1, c0:c1], connectivity=8)
     # the hand is the component holding the nearest pixels, among those big enough to be a hand
+    nearest = _kernels.label_minima(labels, np.ascontiguousarray(sub_d), n)
     best, best_depth = -1, np.inf
     for i in range(1, n):
         if stats[i, cv2.CC_STAT_AREA] < cfg.min_area_px:
             continue
-        dmin = float(sub_d[labels == i].min())
+        dmin = float(nearest[i])
         if dmin < best_depth:
             best, best_depth = i, dmin
     if best < 0:
