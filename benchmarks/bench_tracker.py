@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 PAPER_MS = {"preprocess": 2.0, "detect": 2.0, "init": 1.0, "optimize": 35.0}
+_COMPILED_PASSES = 3  # passes of the clip behind the compiled per-stage medians
 
 
 def _clip(frames: int, directory=None):
@@ -181,11 +182,14 @@ def main(argv=None) -> int:
     out["error_eager_mm"] = float(np.mean(err_e))
     if not a.no_compile:
         comp_cfg = replace(base, optim=replace(base.optim, compile=True))
-        st_c, err_c, first, _ = _track(comp_cfg, depths, joints, poses)
+        # three passes of the clip (the error from the first, as the eager one): a compiled frame is short,
+        # and a median over 90 frames rides out the shared machine's bursts better than one over 30
+        st_c, err_c, first, _ = _track(comp_cfg, depths, joints, poses, cycles=_COMPILED_PASSES)
         out["stages_ms"] = _stage_medians(st_c)
+        out["stage_passes"] = _COMPILED_PASSES
         out["fps"] = 1e3 / out["stages_ms"]["total"]
         out["compile_first_frame_s"] = first
-        out["error_compiled_mm"] = float(np.mean(err_c))
+        out["error_compiled_mm"] = float(np.mean(err_c[: len(depths)]))
         out["accuracy_delta_mm"] = abs(out["error_compiled_mm"] - out["error_eager_mm"])
         out["compile_speedup"] = out["stages_ms_eager"]["optimize"] / out["stages_ms"]["optimize"]
         out["compile_speedup_end_to_end"] = out["fps"] / out["fps_eager"]
@@ -278,6 +282,8 @@ def _markdown(o: dict) -> str:
     L = [f"torchhand tracker benchmark: {o['cores']} cores, torch {o['torch']}, {o['threads']} threads, "
          f"{o['frames']}-frame synthetic subject-1 clip, {o['config']}; load average {o['loadavg_start'][0]:.1f} "
          f"at start, {o['loadavg_end'][0]:.1f} at end (shared machine)", ""]
+    L += [f"per-stage medians over the clip's frames (eager: one pass; compiled: {o.get('stage_passes', 1)} passes, "
+          "the first frame left out)", ""]
     L += ["| stage | ours eager (ms) | ours compiled (ms) | paper (ms, 4 threads) |", "|---|---|---|---|"]
     for k in ("preprocess", "detect", "init", "optimize", "rest", "total"):
         L.append(f"| {k} | {o['stages_ms_eager'][k]:.2f} | {o['stages_ms'][k]:.2f} | {PAPER_MS.get(k, 40.0 if k == 'total' else float('nan')):.0f} |")
