@@ -1,5 +1,6 @@
 """The initialization's numerics as compiled loops: the Levenberg-Marquardt solve
-(``init_pose._levenberg_marquardt``), the Eq. 5 ranking of the starts, the palm frame and the rigid fits.
+(``init_pose._levenberg_marquardt``), the Eq. 5 ranking of the starts, the palm frame, the hypotheses'
+targets and rigid fits, and the final pose assembly (``init_pose._full_theta``).
 
 Same algorithm and float64 maths as the numpy solver in ``init_pose`` (``_Problem``, which stays the
 readable reference: a test holds the two together), one hypothesis at a time.  Why compiled: the numpy
@@ -164,7 +165,7 @@ def _normal_equations(t, ang, t_obs, d_obs, n_obs, c, eps, w_prior, tips, dirs, 
     for j in range(2 * _NF):
         J[33 + j, 6 + j] = w_prior[j]
         r[33 + j] = w_prior[j] * ang[j]
-    # J^T J and J^T r over each column's nonzero rows only (~10 of 43; a 16 x 16 system 3x faster): the
+    # J^T J and J^T r over each column's nonzero rows only (~10 of 43; the solve of 8 starts 0.17 -> 0.15 ms): the
     # skipped terms are exact zeros (J is finite), and adding a zero to the running sum, which starts at
     # +0.0 and so is never -0.0, leaves it unchanged, so every entry is bitwise the dense loop's
     rows = np.empty((16, 43), np.int64)
