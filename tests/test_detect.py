@@ -693,7 +693,7 @@ def test_compiled_starts_and_pose_assembly_are_the_array_forms(model, open_frame
     problem built from the subset's rows.  Then end to end with the default 8 solved starts: the numba
     and numpy backends pick the same assignments, poses within 1e-5."""
     from torchhand.detect import _init_kernel as K
-    from torchhand.detect.init_pose import _full_theta, _palm_frame, _Problem, _rigid_start
+    from torchhand.detect.init_pose import _full_theta, _palm_frame, _Problem, _rigid_targets
 
     kin = _kinematics(model)
     checked = 0
@@ -714,7 +714,8 @@ def test_compiled_starts_and_pose_assembly_are_the_array_forms(model, open_frame
         want[0][rows, A], want[1][rows, A], want[2][rows, A] = tips, dirs, True
         for a, b in zip((t_obs, d_obs, active), want):
             assert np.array_equal(a, b)
-        R_ref, t_ref = _rigid_start(kin, A, back, tips, dirs, centre, n_obs, InitConfig(finger_length_mm=40.0))
+        src, dst = _rigid_targets(kin, A, back, tips, dirs, centre, n_obs, 40.0)  # the numpy form's pairs
+        R_ref, t_ref = K.rigid_fit(src, np.ascontiguousarray(dst))
         assert np.array_equal(R, R_ref) and np.array_equal(t, t_ref)
         prob = _Problem(kin, t_obs, d_obs, active, n_obs, InitConfig())
         keep = np.argsort(prob.costs(R, t, np.zeros((len(A), 10))), kind="stable")[:8]

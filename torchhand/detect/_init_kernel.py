@@ -165,9 +165,9 @@ def _normal_equations(t, ang, t_obs, d_obs, n_obs, c, eps, w_prior, tips, dirs, 
     for j in range(2 * _NF):
         J[33 + j, 6 + j] = w_prior[j]
         r[33 + j] = w_prior[j] * ang[j]
-    # J^T J and J^T r over each column's nonzero rows only (~10 of 43; the solve of 8 starts 0.17 -> 0.15 ms): the
-    # skipped terms are exact zeros (J is finite), and adding a zero to the running sum, which starts at
-    # +0.0 and so is never -0.0, leaves it unchanged, so every entry is bitwise the dense loop's
+    # J^T J and J^T r over each column's nonzero rows only (~10 of 43; the solve of 8 starts 0.17 -> 0.15
+    # ms): the skipped terms are exact zeros (J is finite), and adding a zero to the running sum, which
+    # starts at +0.0 and so is never -0.0, leaves it unchanged, so every entry is bitwise the dense loop's
     rows = np.empty((16, 43), np.int64)
     count = np.zeros(16, np.int64)
     for k in range(43):
@@ -323,7 +323,7 @@ def palm_frame(points):
 @njit(cache=True, fastmath=False, nogil=True)
 def starts(A, back, tips, dirs, centre, n_obs, rest_tips, rest_dirs, palm_centre, palm_radius, normal, scale,
            length):
-    """Every hypothesis' targets and rigid start (``init_pose._solve`` and ``_rigid_start``), in one call.
+    """Every hypothesis' targets and rigid start (``init_pose._solve`` and ``_rigid_targets``), in one call.
 
     A (B, f) int64 assignments (entry k = model finger of detected finger k), back (B,) bool, tips, dirs
     (f, 3), centre, n_obs (3,); the straight open hand: rest_tips, rest_dirs (5, 3), palm_centre, normal

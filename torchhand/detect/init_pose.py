@@ -35,10 +35,10 @@ of the synthetic subject-1 sequence, one run, identical poses; torch.compile of 
 46 s to compile and ran slower than eager, 8.5 ms).  Solving only the 8 best starts instead of all: on
 the 120 subject-1 frames with >= 2 trusted fingers, median 4.35 -> 2.87 ms per frame, the same winner in
 82%, best-of-4 seed 6-joint error 25.4 -> 24.2 mm (one run, three repeats).  By default the palm frame,
-the rigid starts, their ranking and the Levenberg-Marquardt solve run as numba-compiled loops
-(``_init_kernel``, ``InitConfig.backend``): on the 30-frame clip 2.0 -> 0.6 ms alone and about 2.7 ->
-1.1 ms in the tracker, the same float32 poses on every frame.  The numpy functions here stay as the
-reference they are tested against.
+the hypotheses' targets and rigid starts, their ranking, the Levenberg-Marquardt solve and the final
+pose assembly run as numba-compiled loops (``_init_kernel``, ``InitConfig.backend``): on the 30-frame
+clip 2.0 -> 0.55 ms alone and about 2.7 -> 0.9 ms in the tracker, the same float32 poses on every
+frame.  The numpy functions here stay as the reference they are tested against.
 """
 from __future__ import annotations
 
@@ -82,10 +82,11 @@ class InitConfig:
     finger_length_mm: length of the segment used to anchor each finger's direction in the rigid start.
     single_thread: run torch with one intra-op thread during the solve (restored after); see
         ``_single_thread``.  Turn off if other Python threads use torch at the same time.
-    backend: "numba" runs the palm frame, the rigid starts, their ranking and the Levenberg-Marquardt
-        solve as compiled loops (``_init_kernel``; the first call in a new environment compiles them,
-        ~10-20 s, then they load from the on-disk cache); "numpy" is the reference solver, the same maths
-        in array operations (a test holds the two together to 1e-9).
+    backend: "numba" runs the palm frame, the targets and rigid starts, their ranking, the
+        Levenberg-Marquardt solve and the pose assembly as compiled loops (``_init_kernel``; the first
+        call in a new environment compiles them, ~10-20 s, then they load from the on-disk cache);
+        "numpy" is the reference solver, the same maths in array operations (a test holds the two
+        together to 1e-9).
     """
 
     w_dir: float = 20.0
@@ -524,13 +525,13 @@ def _palm_points(obs, fingers) -> np.ndarray:
     return np.stack([(u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z], axis=1)
 
 
-def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Global pose of the open hand that best overlays the assigned tips, finger anchors and palm.
+def _rigid_targets(kin, A, back, tips, dirs, centre, n_obs, length: float) -> tuple[np.ndarray, np.ndarray]:
+    """The point pairs the rigid start overlays: the open hand's assigned tips, finger anchors (``length``
+    mm back along each finger) and palm centre and normal point, and their observed counterparts.
 
-    A (B, f) assignments, back (B,) bool, tips/dirs (f, 3), centre/n_obs (3,) -> R (B, 3, 3), t (B, 3).
+    A (B, f) assignments, back (B,) bool, tips/dirs (f, 3), centre/n_obs (3,) -> src, dst (B, 2f + 2, 3).
     """
-    B, f = A.shape
-    s, L = kin.scale, cfg.finger_length_mm
+    s, L = kin.scale, length
     mt, md = kin.rest_tips, kin.rest_dirs
     # the visible palm surface lies a sphere radius on the camera's side of the palm spheres' centres
     side = np.where(back, -1.0, 1.0)[:, None]  # palm side or back side faces the camera
@@ -539,10 +540,16 @@ def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tu
     src = np.concatenate([mt[A], mt[A] - L * md[A], pc[:, None], pn[:, None]], axis=1)  # (B, 2f + 2, 3)
     dst = np.broadcast_to(np.concatenate([tips, tips - L * dirs, centre[None], (centre + L * n_obs)[None]]),
                           src.shape)
-    if cfg.backend == "numba":
-        from ._init_kernel import rigid_fit
+    return src, dst
 
-        return rigid_fit(src, np.ascontiguousarray(dst))
+
+def _rigid_start(kin, A, back, tips, dirs, centre, n_obs, cfg: InitConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Global pose of the open hand that best overlays the assigned tips, finger anchors and palm (the
+    numpy solver's form; the compiled one is ``_init_kernel.starts``).
+
+    A (B, f) assignments, back (B,) bool, tips/dirs (f, 3), centre/n_obs (3,) -> R (B, 3, 3), t (B, 3).
+    """
+    src, dst = _rigid_targets(kin, A, back, tips, dirs, centre, n_obs, cfg.finger_length_mm)
     R = _kabsch(src, dst)
     t = (dst - src @ R.swapaxes(1, 2)).mean(1)
     return R, t
