@@ -5,13 +5,13 @@ segment growth test (``fingers._grow_segment``), the XY rounds' segment selectio
 claim (``fingers._detect_xy``), the Z detector's choice of tips (``fingers._detect_z``) and the palm
 split (``fingers.detect_fingers``).
 
-Shortest paths: scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any work, and the
-detector runs seven searches per frame over ~1,500 nodes, most of them stopped early by a distance
-limit (then the validation is most of the call).  This is the same algorithm on the same CSR arrays,
-with an indexed binary heap instead of scipy's Fibonacci heap.  The
-distances are bitwise scipy's: each final distance is the minimum of ``dist[u] + w(u, v)`` over the
-neighbours settled before v (a neighbour settled later cannot be smaller, weights being positive), so it
-does not depend on the heap or on the order of ties; a test holds the two together.
+Shortest paths: scipy's ``csgraph.dijkstra`` spends ~22 us validating and converting its input before any
+work, and the detector runs seven searches per frame over ~1,500 nodes, most of them stopped early by a
+distance limit (then the validation is most of the call). This is the same algorithm on the same CSR
+arrays, with an indexed binary heap instead of scipy's Fibonacci heap. The distances are bitwise scipy's:
+each final distance is the minimum of ``dist[u] + w(u, v)`` over the neighbours settled before v (a
+neighbour settled later cannot be smaller, weights being positive), so it does not depend on the heap or
+on the order of ties; a test holds the two together.
 """
 from __future__ import annotations
 

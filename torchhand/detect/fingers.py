@@ -522,7 +522,7 @@ def _detect_z(grid: _Grid, cfg: FingerConfig, taken: np.ndarray):
     # as the fallback where float rounding could decide
     sep = cfg.z_min_separation * W
     flat_pts = grid.points.reshape(-1, 3)
-    order, ambiguous = _separated(np.ascontiguousarray(flat_pts[cand]), sep, cfg.z_attempts)
+    order, ambiguous = _separated(flat_pts[cand], sep, cfg.z_attempts)
     if ambiguous:
         tried: list[np.ndarray] = []
         order = []

@@ -142,10 +142,9 @@ def _nearest_component(d: np.ndarray, cfg: ObservationConfig) -> tuple[np.ndarra
     # the band and its bounding box in one compiled pass; only the box is labelled (components cannot
     # leave it): ~2x less work on a typical frame.  The bound in float32, as numpy compared with it
     band, r0, r1, c0, c1 = _kernels.depth_band(d, np.float32(near + cfg.band_mm))
-    sub_d = d[r0:r1, c0:c1]
     n, labels, stats, _ = cv2.connectedComponentsWithStats(band[r0:r1, c0:c1], connectivity=8)
     # the hand is the component holding the nearest pixels, among those big enough to be a hand
-    nearest = _kernels.label_minima(labels, np.ascontiguousarray(sub_d), n)
+    nearest = _kernels.label_minima(labels, d[r0:r1, c0:c1], n)
     best, best_depth = -1, np.inf
     for i in range(1, n):
         if stats[i, cv2.CC_STAT_AREA] < cfg.min_area_px:
