@@ -49,7 +49,7 @@ def cmd_demo(a) -> int:
     plot_errors({"ICP-PSO*": r["per_frame_error_mm"]}, out / "errors.png", "demo: per-frame error (wrist + 5 tips)")
     (out / "result.json").write_text(json.dumps(r, indent=1))
     print(f"\nmean error {r['mean_error_mm']:.2f} mm (paper, subject 1 real depth: 8.6 mm), "
-          f"success {100 * r['success_rate']:.1f}% (< 10 mm), {r['fps']:.1f} FPS, threads {r['num_threads']}")
+          f"success {100 * r['success_rate']:.1f}% (< 10 mm), {r['fps']:.1f} FPS, threads {r['num_threads']}, malloc {r['malloc']}")
     print(f"wrote {out / 'errors.png'}, {out / 'overlay'}/, {out / 'result.json'}")
     return 0
 
@@ -220,7 +220,10 @@ def cmd_track(a) -> int:
         writer.release()
     if out is not sys.stdout:
         out.close()
-    print(f"{len(seq)} frames, {1 / np.median(times):.1f} FPS (median), statuses {statuses}", file=sys.stderr)
+    from .allocator import loaded_allocator
+
+    print(f"{len(seq)} frames, {1 / np.median(times):.1f} FPS (median), statuses {statuses}, malloc "
+          f"{loaded_allocator()}", file=sys.stderr)
     return 0
 
 
@@ -342,7 +345,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# Commands that track: run as a program (not called with argv), they re-execute once on tcmalloc when it
+# is installed (torchhand/allocator.py: the compiled optimizer ~15% faster, the results unchanged).
+_TRACKING_COMMANDS = ("demo", "track", "eval", "bench")
+
+
 def main(argv=None) -> int:
+    if argv is None and sys.argv[1:2] and sys.argv[1] in _TRACKING_COMMANDS and not {"-h", "--help"} & set(sys.argv):
+        from .allocator import reexec_with_allocator
+
+        reexec_with_allocator()
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["bench"] and argv[1:2] not in (["-h"], ["--help"]):
         # argparse.REMAINDER in a subparser refuses a leading "--option": hand the rest over directly

@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from ..allocator import loaded_allocator
 from ..data.msra14 import open_subject
 from ..model.hand import HandModel
 from ..sensing.camera import Camera
@@ -78,7 +79,7 @@ def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None
         "frames": [sel.start, sel.stop, sel.step], "mean_error_mm": summary["mean_error_mm"],
         "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
         "fps": float(1.0 / np.median(times)), "per_frame_error_mm": errors, "status": statuses,
-        "num_threads": torch.get_num_threads(),
+        "num_threads": torch.get_num_threads(), "malloc": loaded_allocator(),
     }
 
 
@@ -152,4 +153,5 @@ def run_one_frame(data_dir, subject: str | None = "Subject1", scale: float | Non
         "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
         "floor_error_mm": float(np.mean(floor)), "fps": float(1.0 / np.median(times)),
         "per_frame_error_mm": errors, "per_frame_floor_mm": floor, "num_threads": torch.get_num_threads(),
+        "malloc": loaded_allocator(),
     }
