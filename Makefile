@@ -26,4 +26,9 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tracker.py
 
-.PHONY: install demo test test-slow bench
+# Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (~15% more frames per
+# second: README, Speed).  Debian/Ubuntu; root, or sudo.
+malloc:
+	$(if $(filter 0,$(shell id -u)),,sudo) apt-get install -y libtcmalloc-minimal4
+
+.PHONY: install demo test test-slow bench malloc
