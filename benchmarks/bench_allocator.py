@@ -11,13 +11,11 @@ across allocators (a malloc does not change a float), which the last column chec
 from __future__ import annotations
 
 import argparse
-import ctypes.util
 import json
 import os
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 _STAGES = ("preprocess", "detect", "init", "optimize", "total")
@@ -45,29 +43,19 @@ def _worker(clip_dir: str, frames: int) -> dict:
     theta = poses[0].float()
     obs = ObservationTensors.from_observation(observe(depths[0], Camera.msra(), generator=torch.Generator().manual_seed(0),
                                                       cut=wrist_cut_plane(model, theta, 15)))
-    init = init_particles(model, theta, 32, torch.Generator().manual_seed(0))
-    opt = Optimizer(model, cfg.optim)
-    opt(obs, init, torch.Generator().manual_seed(1))
-    times = []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        r = opt(obs, init, torch.Generator().manual_seed(1))
-        times.append((time.perf_counter() - t0) * 1e3)
+    init = init_particles(model, theta, cfg.optim.num_particles, torch.Generator().manual_seed(0))
+    optimizer_ms, _ = bt._opt_ms(model, cfg.optim, obs, theta, 30)
+    r = Optimizer(model, cfg.optim)(obs, init, torch.Generator().manual_seed(1))  # _opt_ms's start and seed
     return {"allocator": loaded_allocator(), "stages_ms": bt._stage_medians(stages),
-            "error_mm": float(np.mean(errors[:frames])), "optimizer_ms": statistics.median(times),
+            "error_mm": float(np.mean(errors[:frames])), "optimizer_ms": optimizer_ms,
             "best_cost": float(r.best_cost)}
 
 
 def _variants() -> list[tuple[str, str | None]]:
     """(name, library to preload or None): glibc, then every installed candidate."""
-    from torchhand.allocator import CANDIDATES
+    from torchhand.allocator import installed
 
-    out = [("glibc", None)]
-    for name, stem in CANDIDATES:
-        lib = ctypes.util.find_library(name)
-        if lib:
-            out.append((stem, lib))
-    return out
+    return [("glibc", None), *installed()]
 
 
 def main(argv=None) -> int:

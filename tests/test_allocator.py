@@ -132,5 +132,4 @@ def test_a_real_process_reexecutes_on_the_installed_allocator():
     lib = allocator.find_allocator() if not os.environ.get(allocator.ENV) else None
     if lib is None:
         pytest.skip("no tcmalloc or jemalloc installed here (apt install libtcmalloc-minimal4)")
-    stem = next(s for n, s in allocator.CANDIDATES if os.path.basename(lib).startswith(s + ".so"))
-    assert _probe() == stem
+    assert _probe() == allocator.stem_of(lib)

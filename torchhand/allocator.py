@@ -41,21 +41,27 @@ def find_allocator() -> str | None:
         if not Path(choice).is_file():
             raise ValueError(f"{ENV}={choice!r}: no such file (a malloc library to preload, or 'system')")
         return choice
-    for name, _ in CANDIDATES:
-        found = ctypes.util.find_library(name)
-        if found:
-            return found
-    return None
+    found = installed()
+    return found[0][1] if found else None
+
+
+def installed() -> list[tuple[str, str]]:
+    """(stem, library file name) of every ``CANDIDATES`` allocator the dynamic loader finds, preferred first."""
+    found = [(stem, ctypes.util.find_library(name)) for name, stem in CANDIDATES]
+    return [(stem, lib) for stem, lib in found if lib]
+
+
+def stem_of(path: str) -> str | None:
+    """The ``CANDIDATES`` stem a library file is (``.../libtcmalloc_minimal.so.4`` -> ``libtcmalloc_minimal``), or None."""
+    name = Path(path).name
+    return next((stem for _, stem in CANDIDATES if name.startswith(stem + ".so")), None)
 
 
 def mapped_allocator(maps: str) -> str | None:
     """The known allocator among the files of a /proc/<pid>/maps text (its stem, e.g. ``libtcmalloc_minimal``),
     or None."""
-    files = {Path(line.split()[-1]).name for line in maps.splitlines() if "/" in line}
-    for _, stem in CANDIDATES:
-        if any(f.startswith(stem + ".so") for f in files):
-            return stem
-    return None
+    stems = {stem_of(line.split()[-1]) for line in maps.splitlines() if "/" in line}
+    return next((stem for _, stem in CANDIDATES if stem in stems), None)
 
 
 def loaded_allocator() -> str:
