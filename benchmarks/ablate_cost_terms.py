@@ -123,7 +123,6 @@ def main(argv=None) -> int:
 
     from torchhand import Camera, HandModel, OptimConfig, Optimizer, init_particles, observe
     from torchhand.cost import ObservationTensors
-    from torchhand.optim import icp_pso
     from torchhand.synth import render_frame
     from torchhand.synth.motion import subject1_motion
     from torchhand.tracker import wrist_cut_plane
@@ -137,14 +136,11 @@ def main(argv=None) -> int:
                   cut=wrist_cut_plane(model, theta, 15))
     cfg = OptimConfig(compile=True)
     opt = Optimizer(model, cfg)
-    x = model.clamp(init_particles(model, theta, cfg.num_particles, torch.Generator().manual_seed(0))).T.contiguous()
-    params, r1, r2 = opt.draw_randoms(x.shape[1], torch.Generator().manual_seed(1), x.dtype)
-    r1, r2 = r1.transpose(1, 2).contiguous(), r2.transpose(1, 2).contiguous()
-    fr = icp_pso._Frame.of(ObservationTensors.from_observation(obs), x.dtype)
+    init = init_particles(model, theta, cfg.num_particles, torch.Generator().manual_seed(0))
+    ot = ObservationTensors.from_observation(obs)
 
-    def args():
-        return (x, torch.zeros_like(x), x.clone(), torch.full((x.shape[1],), float("inf")), params, r1, r2, fr,
-                opt.const)
+    def args():  # the shipped optimizer's inputs, fresh each call (a frame function may not alias them)
+        return opt._frame_inputs(ot, init, torch.Generator().manual_seed(1))
 
     t0 = time.perf_counter()
     shipped = _frame(model, cfg, {}, {}, "shipped")
@@ -152,18 +148,17 @@ def main(argv=None) -> int:
     print(f"shipped frame compiled in {time.perf_counter() - t0:.0f} s; best cost {float(ref[-1]):.4f}", flush=True)
     rows = []
     for i, (name, replacements, options) in enumerate(probes):
-        t0 = time.perf_counter()
         probe = _frame(model, cfg, replacements, options, f"probe{i}")
         out = probe(*args())[1]
-        compile_s = time.perf_counter() - t0
         ta, tb = [], []
         for _ in tqdm(range(a.pairs), desc=name[:40], leave=False):
             for fn, ts in ((probe, ta), (shipped, tb)):
+                inputs = args()
                 t0 = time.perf_counter()
-                fn(*args())
+                fn(*inputs)
                 ts.append((time.perf_counter() - t0) * 1e3)
         ratio = statistics.median(x / y for x, y in zip(ta, tb))
-        rows.append((name, statistics.median(ta), statistics.median(tb), ratio, torch.equal(out, ref), compile_s))
+        rows.append((name, statistics.median(ta), statistics.median(tb), ratio, torch.equal(out, ref)))
         print(f"{name}: {rows[-1][1]:.2f} vs {rows[-1][2]:.2f} ms, ratio {ratio:.3f}", flush=True)
     md = [f"ablate_cost_terms: {os.cpu_count()} cores, torch {torch.__version__}, {a.threads} threads, malloc "
           f"{loaded_allocator()}, load average {os.getloadavg()[0]:.1f}; ICP-PSO 32 x 20 x 10, k = 4, 256 points; "
@@ -171,7 +166,7 @@ def main(argv=None) -> int:
           "| probe | probe (ms) | shipped, same pairs (ms) | median paired ratio | share of the frame | same result |",
           "|---|---|---|---|---|---|"]
     md += [f"| {n} | {pa:.2f} | {pb:.2f} | {r:.3f} | {1 - r:.0%} | {'yes' if same else 'no'} |"
-           for n, pa, pb, r, same, _ in rows]
+           for n, pa, pb, r, same in rows]
     text = "\n".join(md) + "\n"
     print(text)
     if a.markdown:

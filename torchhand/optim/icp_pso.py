@@ -373,16 +373,23 @@ class Optimizer:
         r2 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
         return params, r1, r2
 
-    def __call__(self, obs: ObservationTensors, init: torch.Tensor, generator: torch.Generator) -> OptimResult:
+    def _frame_inputs(self, obs: ObservationTensors, init: torch.Tensor, generator: torch.Generator) -> tuple:
+        """The arguments of one frame's function (``_make_frame``'s ``run``), in the hot path's layout:
+        (x, v, pbest_x, pbest_e, params, r1, r2, frame, const).  Also what benchmarks call a frame
+        function of their own with."""
         if init.ndim != 2 or init.shape[1] != NUM_DOF:
             raise ValueError(f"initial particles must be (N, {NUM_DOF}), got {tuple(init.shape)}")
         x = self.model.clamp(init).T.contiguous()  # particles last from here on
         n = x.shape[1]
         params, r1, r2 = self.draw_randoms(n, generator, x.dtype)
         r1, r2 = r1.transpose(1, 2).contiguous(), r2.transpose(1, 2).contiguous()
-        fr = _Frame.of(obs, x.dtype)
         pbest_e = torch.full((n,), math.inf, dtype=x.dtype)
+        return x, torch.zeros_like(x), x.clone(), pbest_e, params, r1, r2, _Frame.of(obs, x.dtype), self.const
+
+    def __call__(self, obs: ObservationTensors, init: torch.Tensor, generator: torch.Generator) -> OptimResult:
+        args = self._frame_inputs(obs, init, generator)
+        x, params, fr = args[0], args[4], args[7]
         run = _frame_fn(self.model.scale, self.config, (tuple(params.shape), tuple(fr.points_t.shape),
                                                         tuple(fr.depth.shape), x.dtype))
-        x, trace_cost, trace_pose = run(x, torch.zeros_like(x), x.clone(), pbest_e, params, r1, r2, fr, self.const)
+        x, trace_cost, trace_pose = run(*args)
         return OptimResult(trace_pose[-1].clone(), trace_cost[-1].clone(), trace_cost, trace_pose, x.T.contiguous())
