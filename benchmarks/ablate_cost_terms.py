@@ -114,10 +114,10 @@ def main(argv=None) -> int:
     p.add_argument("--only", nargs="*", default=None, help="probes whose name contains one of these words")
     p.add_argument("--markdown", default=None)
     a = p.parse_args(argv)
-    from torchhand.allocator import loaded_allocator, reexec_with_allocator
+    from torchhand.allocator import allocation, speed_up_allocation
 
-    if argv is None:  # as the tracker benchmark: on tcmalloc when installed
-        reexec_with_allocator()
+    if argv is None:  # as the tracker benchmark: on tcmalloc when installed, else the tensor cache
+        speed_up_allocation()
     torch.set_num_threads(a.threads)
     from tqdm import tqdm
 
@@ -160,8 +160,8 @@ def main(argv=None) -> int:
         ratio = statistics.median(x / y for x, y in zip(ta, tb))
         rows.append((name, statistics.median(ta), statistics.median(tb), ratio, torch.equal(out, ref)))
         print(f"{name}: {rows[-1][1]:.2f} vs {rows[-1][2]:.2f} ms, ratio {ratio:.3f}", flush=True)
-    md = [f"ablate_cost_terms: {os.cpu_count()} cores, torch {torch.__version__}, {a.threads} threads, malloc "
-          f"{loaded_allocator()}, load average {os.getloadavg()[0]:.1f}; ICP-PSO 32 x 20 x 10, k = 4, 256 points; "
+    md = [f"ablate_cost_terms: {os.cpu_count()} cores, torch {torch.__version__}, {a.threads} threads, allocation "
+          f"{allocation()}, load average {os.getloadavg()[0]:.1f}; ICP-PSO 32 x 20 x 10, k = 4, 256 points; "
           f"{a.pairs} alternating pairs per probe", "",
           "| probe | probe (ms) | shipped, same pairs (ms) | median paired ratio | share of the frame | same result |",
           "|---|---|---|---|---|---|"]

@@ -156,10 +156,10 @@ def main(argv=None) -> int:
                    help="read the clip from this directory instead of rendering it (the full run passes its own "
                         "to the --memory-only process)")
     a = p.parse_args(argv)
-    from torchhand.allocator import loaded_allocator, reexec_with_allocator
+    from torchhand.allocator import allocation, speed_up_allocation
 
-    if argv is None:  # run as a script: on tcmalloc when installed, as the CLI runs (TORCHHAND_MALLOC=system: not)
-        reexec_with_allocator()
+    if argv is None:  # run as a script: on tcmalloc when installed, else the tensor cache, as the CLI runs
+        speed_up_allocation()
     frames = a.frames or (6 if a.quick else 30)
     long_frames = a.long or (24 if a.quick else 1000)
     torch.set_num_threads(a.threads)
@@ -177,7 +177,7 @@ def main(argv=None) -> int:
         print(json.dumps(_memory(mem_cfg, depths, joints, poses, max(1, long_frames // frames), frames)))
         return 0
     out = {"cores": os.cpu_count(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
-           "allocator": loaded_allocator(),
+           "allocator": allocation(),
            "config": "paper (ICP-PSO, 32 particles, 20 generations, m=10, k=4, 256 points, finger init)",
            "loadavg_start": os.getloadavg()}
 
@@ -286,7 +286,7 @@ def main(argv=None) -> int:
 def _markdown(o: dict) -> str:
     L = [f"torchhand tracker benchmark: {o['cores']} cores, torch {o['torch']}, {o['threads']} threads, "
          f"{o['frames']}-frame synthetic subject-1 clip, {o['config']}; load average {o['loadavg_start'][0]:.1f} "
-         f"at start, {o['loadavg_end'][0]:.1f} at end (shared machine); malloc: {o.get('allocator', 'glibc')}", ""]
+         f"at start, {o['loadavg_end'][0]:.1f} at end (shared machine); allocation: {o.get('allocator', 'glibc')}", ""]
     L += [f"per-stage medians over the clip's frames (eager: one pass; compiled: {o.get('stage_passes', 1)} passes, "
           "the first frame left out)", ""]
     L += ["| stage | ours eager (ms) | ours compiled (ms) | paper (ms, 4 threads) |", "|---|---|---|---|"]

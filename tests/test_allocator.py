@@ -1,5 +1,6 @@
-"""The malloc preload (torchhand/allocator.py): which library, when the process re-executes, and a real
-re-execution when this machine has tcmalloc or jemalloc installed."""
+"""Faster allocation (torchhand/allocator.py): which malloc to preload, when the process re-executes (on a
+preload, or with glibc's thread cache enlarged), a real re-execution, and torchhand's tensor cache (its
+reuse, limits, build errors and that it changes no result)."""
 from __future__ import annotations
 
 import os
@@ -88,10 +89,35 @@ def test_no_reexecution(monkeypatch, case):
         monkeypatch.setenv(allocator._REEXECUTED, "1")
     elif case == "on tcmalloc already":
         monkeypatch.setattr(allocator, "loaded_allocator", lambda: "libtcmalloc_minimal")
-    else:
+    else:  # nothing to preload, and glibc's tunables not wanted either
         monkeypatch.setattr(allocator, "find_allocator", lambda: None)
+        monkeypatch.setenv(allocator.ENV, "system")
     allocator.reexec_with_allocator()
     assert calls == []
+
+
+@pytest.mark.parametrize("before, after", [(None, allocator.TCACHE_TUNABLE),
+                                           ("glibc.malloc.mmap_threshold=4096",
+                                            "glibc.malloc.mmap_threshold=4096:" + allocator.TCACHE_TUNABLE),
+                                           ("glibc.malloc.tcache_count=7", None)])
+def test_without_a_preload_glibcs_thread_cache_is_enlarged(monkeypatch, before, after):
+    """Nothing to preload: re-execute with the tcache tunable added to the user's own, unless the user set a
+    tcache count already (then no re-execution)."""
+    calls = _record_exec(monkeypatch)
+    for var in (allocator._REEXECUTED, allocator.ENV, "GLIBC_TUNABLES", "LD_PRELOAD"):
+        monkeypatch.delenv(var, raising=False)
+    if before:
+        monkeypatch.setenv("GLIBC_TUNABLES", before)
+    monkeypatch.setattr(allocator, "loaded_allocator", lambda: "glibc")
+    monkeypatch.setattr(allocator, "find_allocator", lambda: None)
+    if after is None:
+        allocator.reexec_with_allocator()
+        assert calls == []
+        return
+    with pytest.raises(_Exec):
+        allocator.reexec_with_allocator()
+    (_, _, env), = calls
+    assert env["GLIBC_TUNABLES"] == after and "LD_PRELOAD" not in env and env[allocator._REEXECUTED] == "1"
 
 
 def test_only_tracking_commands_reexecute(monkeypatch):
@@ -120,9 +146,10 @@ _PROBE = ("from torchhand.allocator import loaded_allocator, reexec_with_allocat
           "reexec_with_allocator(); print(loaded_allocator())")
 
 
-def _probe(**env) -> str:
-    base = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", allocator.ENV, allocator._REEXECUTED)}
-    out = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True, env={**base, **env},
+def _probe(code: str = _PROBE, **env) -> str:
+    base = {k: v for k, v in os.environ.items()
+            if k not in ("LD_PRELOAD", "GLIBC_TUNABLES", allocator.ENV, allocator._REEXECUTED)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**base, **env},
                          check=True)
     return out.stdout.strip().splitlines()[-1]
 
@@ -133,3 +160,128 @@ def test_a_real_process_reexecutes_on_the_installed_allocator():
     if lib is None:
         pytest.skip("no tcmalloc or jemalloc installed here (apt install libtcmalloc-minimal4)")
     assert _probe() == allocator.stem_of(lib)
+
+
+def test_a_real_process_on_glibc_gets_the_thread_cache_and_the_tensor_cache():
+    """TORCHHAND_MALLOC=cache: no preload even where tcmalloc is installed; one re-execution with the
+    tunable, then the tensor cache built (or found) and installed."""
+    code = ("import torch; from torchhand.allocator import speed_up_allocation; a = speed_up_allocation(); "
+            "x = torch.empty(1000); p = x.data_ptr(); del x; print(a, torch.empty(1000).data_ptr() == p)")
+    assert _probe(code, **{allocator.ENV: "cache"}) == "glibc + tcache 256 + tensor cache True"
+    assert _probe(code, **{allocator.ENV: "system"}).startswith("glibc ")  # then: glibc, no reuse promised
+
+
+# torchhand's tensor cache -----------------------------------------------------------------------------------
+
+@pytest.fixture
+def tensor_cache():
+    allocator.use_tensor_cache()
+    yield allocator
+    allocator.use_tensor_cache()  # the default limits back for the next test
+    allocator.stop_tensor_cache()
+    allocator.empty_tensor_cache()
+
+
+def _delta(before: dict) -> dict:
+    now = allocator.tensor_cache_stats()
+    return {k: now[k] - before[k] for k in ("hits", "misses")}
+
+
+def test_a_freed_block_serves_the_next_tensor_of_its_size(tensor_cache):
+    import torch
+
+    assert tensor_cache.tensor_cache_active() and tensor_cache.allocation().endswith("+ tensor cache")
+    s0 = tensor_cache.tensor_cache_stats()
+    x = torch.empty(1000)
+    p = x.data_ptr()
+    assert p % 64 == 0  # c10's alignment, kept under the cache's header
+    del x
+    y = torch.full((1000,), 2.0)  # the same 4000 bytes: the same block, with its new contents
+    assert _delta(s0) == {"hits": 1, "misses": 1} and y.data_ptr() == p
+    z = torch.empty(1001)  # another size: a new block
+    assert _delta(s0) == {"hits": 1, "misses": 2} and z.data_ptr() % 64 == 0
+    assert torch.equal(y, torch.full((1000,), 2.0))
+    tensor_cache.stop_tensor_cache()
+    assert not tensor_cache.tensor_cache_active()
+    s1 = tensor_cache.tensor_cache_stats()
+    del y
+    w = torch.empty(1000)  # c10's allocator again: the cache is not asked (y's block went back to it)
+    assert _delta(s1) == {"hits": 0, "misses": 0} and w.data_ptr() != p
+    assert tensor_cache.tensor_cache_stats()["cached_bytes"] >= 4000
+    tensor_cache.empty_tensor_cache()
+    assert tensor_cache.tensor_cache_stats()["cached_bytes"] == 0
+
+
+def test_the_cache_keeps_no_more_than_its_limits(tensor_cache):
+    import torch
+
+    tensor_cache.use_tensor_cache(limit_mb=0.06, max_block_mb=0.05)  # 62,914 and 52,428 bytes
+    tensor_cache.empty_tensor_cache()
+    big = torch.empty(20000)  # 80,000 bytes: larger than a block may be, freed to the system
+    del big
+    assert tensor_cache.tensor_cache_stats()["cached_bytes"] == 0
+    a, b = torch.empty(10000), torch.empty(10000)  # 40,000 bytes each: only one fits under the limit
+    del a, b
+    assert tensor_cache.tensor_cache_stats()["cached_bytes"] == 40000
+    for bad in (-1, float("nan"), float("inf"), "64"):
+        with pytest.raises(ValueError, match="finite number"):
+            tensor_cache.use_tensor_cache(limit_mb=bad)
+
+
+def test_the_tensor_cache_changes_no_result(tensor_cache, model, motion):
+    """The same optimizer call with and without the cache, eager and compiled (the compiled wrapper takes
+    all its buffers from the allocator): bitwise the same poses, because reuse only changes where a
+    tensor lives.  The compiled configuration is one of tests/test_optim.py's, which then reuses the graph."""
+    import torch
+
+    from torchhand import Camera, OptimConfig, Optimizer, init_particles, observe
+    from torchhand.cost import ObservationTensors
+    from torchhand.synth import SceneConfig, render_frame
+    from torchhand.tracker import wrist_cut_plane
+
+    theta = motion[150]
+    depth = render_frame(theta, scale=1.1, config=SceneConfig(), seed=150)
+    obs = ObservationTensors.from_observation(observe(depth, Camera.msra(), generator=torch.Generator().manual_seed(150),
+                                                      cut=wrist_cut_plane(model, theta, 15.0)))
+    init = init_particles(model, theta, 8, torch.Generator().manual_seed(0))
+    for compiled in (False, True):
+        opt = Optimizer(model, OptimConfig(method="icp-pso", generations=2, particles=8, icp_steps=3, compile=compiled))
+        tensor_cache.use_tensor_cache()
+        s0 = tensor_cache.tensor_cache_stats()
+        runs = [opt(obs, init, torch.Generator().manual_seed(1)) for _ in range(2)]  # the second on reused blocks
+        tensor_cache.stop_tensor_cache()
+        runs.append(opt(obs, init, torch.Generator().manual_seed(1)))
+        assert _delta(s0)["hits"] > 0
+        for r in runs[:2]:
+            assert torch.equal(r.best, runs[2].best) and torch.equal(r.best_cost, runs[2].best_cost)
+
+
+def test_build_errors_say_what_is_missing(monkeypatch, tmp_path):
+    monkeypatch.setenv("TORCHHAND_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    with pytest.raises(RuntimeError, match="needs a C[+][+] compiler"):
+        allocator.build_tensor_cache()
+    monkeypatch.setenv("CXX", "false")  # a compiler that fails
+    with pytest.raises(RuntimeError, match="building torchhand's tensor cache failed"):
+        allocator.build_tensor_cache()
+    assert list(tmp_path.iterdir()) == []  # no half-built library left to be loaded later
+
+
+def test_commands_on_glibc_get_the_tensor_cache(monkeypatch, capsys):
+    monkeypatch.setattr(allocator, "reexec_with_allocator", lambda: None)
+    monkeypatch.setattr(allocator, "loaded_allocator", lambda: "glibc")
+    try:
+        monkeypatch.setenv(allocator.ENV, "system")
+        assert allocator.speed_up_allocation() == "glibc" and not allocator.tensor_cache_active()
+        monkeypatch.delenv(allocator.ENV)
+        assert allocator.speed_up_allocation().endswith("+ tensor cache") and allocator.tensor_cache_active()
+        allocator.stop_tensor_cache()
+
+        def fail(**kw):
+            raise RuntimeError("no compiler here")
+
+        monkeypatch.setattr(allocator, "use_tensor_cache", fail)
+        assert allocator.speed_up_allocation() == "glibc"  # goes on, and says so
+        assert "going on without the tensor cache: no compiler here" in capsys.readouterr().err
+    finally:
+        allocator.stop_tensor_cache()

@@ -1,25 +1,37 @@
-"""A faster malloc for tracking processes: gperftools' tcmalloc (or jemalloc), preloaded by re-executing.
+"""Faster allocation for tracking processes: gperftools' tcmalloc (or jemalloc), preloaded by re-executing,
+or, on glibc's malloc, torchhand's tensor cache.
 
 Why: the compiled optimizer's C++ wrapper allocates every intermediate buffer of its scan body anew in
 every iteration (~100 small buffers per ICP step, ~20,000 per frame; inductor's memory planner, which
 would pool them, does not compile with the scan's subgraphs in torch 2.13), and PyTorch allocates CPU
 tensors with ``posix_memalign``, which in glibc skips the thread cache and takes the slow path each
-time.  tcmalloc serves them from its per-thread cache: the paper's compiled optimizer 40 -> 34 ms per
-frame on this project's 2-core machine, the poses bitwise the same (benchmarks/README.md,
-``benchmarks/bench_allocator.py``).  A process cannot swap its malloc once it runs, so the command line
-re-executes itself once with ``LD_PRELOAD`` (as Intel's ``ipexrun`` launcher does); library users can
-start Python the same way::
+time.  Two cures, measured on this project's 2-core machine with the poses bitwise the same
+(benchmarks/README.md, ``benchmarks/bench_allocator.py``):
 
-    LD_PRELOAD=$(python -m torchhand.allocator) python my_tracking_script.py
+- tcmalloc serves them from its per-thread cache: the paper's compiled optimizer 40 -> 34 ms per frame.
+  A process cannot swap its malloc once it runs, so the command line re-executes itself once with
+  ``LD_PRELOAD`` (as Intel's ``ipexrun`` launcher does); library users can start Python the same way::
 
-``TORCHHAND_MALLOC``: unset = the first of ``CANDIDATES`` the dynamic loader finds (none installed:
-glibc's malloc, nothing changes); ``system`` = never preload; a path = preload that library.
-On Debian/Ubuntu, ``apt install libtcmalloc-minimal4`` provides tcmalloc; it is not on PyPI.
+      LD_PRELOAD=$(python -m torchhand.allocator) python my_tracking_script.py
+
+  On Debian/Ubuntu, ``apt install libtcmalloc-minimal4`` provides tcmalloc; it is not on PyPI.
+- The tensor cache (``use_tensor_cache``; ``native/tensor_cache.cpp``) replaces PyTorch's CPU allocator
+  in a running process by one that keeps freed blocks by size and hands them out again: 40.0 -> 36.2 ms,
+  as fast as tcmalloc, with nothing to install (it is compiled once, in about a second, by the C++
+  compiler torch.compile needs anyway).  Commands install it when they run on glibc; from the API::
+
+      import torchhand as th
+      th.use_tensor_cache()
+
+``TORCHHAND_MALLOC``: unset = the first of ``CANDIDATES`` the dynamic loader finds, else glibc with the
+tensor cache; ``cache`` = glibc with the tensor cache; ``system`` = glibc, nothing changed; a path =
+preload that library.
 """
 from __future__ import annotations
 
 import ctypes.util
 import os
+import platform
 import sys
 from pathlib import Path
 
@@ -30,12 +42,17 @@ _REEXECUTED = "TORCHHAND_MALLOC_REEXECUTED"  # set in the re-executed process: n
 CANDIDATES = (("tcmalloc_minimal", "libtcmalloc_minimal"), ("tcmalloc", "libtcmalloc"),
               ("jemalloc", "libjemalloc"))
 _OFF = ("system", "glibc", "off", "none", "0")
+_CACHE = "cache"  # TORCHHAND_MALLOC=cache: no preload, the tensor cache
+# glibc keeps at most 7 freed chunks per size in a thread's cache (tcache); the compiled wrapper frees ~100
+# tensors' small objects (TensorImpl, StorageImpl, ...) per ICP step, and the rest take _int_malloc/_int_free:
+# 3% of the optimizer's samples with the tensor cache in place, 0.7% with 256 (as with 2000; 64: 2.2%).
+TCACHE_TUNABLE = "glibc.malloc.tcache_count=256"
 
 
 def find_allocator() -> str | None:
     """The library to preload: a file name the dynamic loader resolves, a path, or None for glibc's."""
     choice = os.environ.get(ENV, "").strip()
-    if choice.lower() in _OFF:
+    if choice.lower() in (*_OFF, _CACHE):
         return None
     if choice:
         if not Path(choice).is_file():
@@ -74,20 +91,156 @@ def loaded_allocator() -> str:
 
 
 def reexec_with_allocator() -> None:
-    """Re-execute this process (same interpreter, options and arguments) with the allocator preloaded,
-    unless it already runs on one, was re-executed already, or none is found (then it returns and the
-    caller goes on with glibc's malloc).  Call it first thing in a command's ``main``."""
+    """Re-execute this process (same interpreter, options and arguments) with the allocator preloaded, or,
+    when none is found, with glibc's thread cache enlarged (``TCACHE_TUNABLE``); not when it already runs on
+    a preloaded allocator, was re-executed already, or ``TORCHHAND_MALLOC`` is ``system`` (then it returns
+    and the caller goes on as it is).  Call it first thing in a command's ``main``."""
     if not sys.platform.startswith("linux") or os.environ.get(_REEXECUTED) or loaded_allocator() != "glibc":
-        return
-    lib = find_allocator()
-    if lib is None:
         return
     env = dict(os.environ)
     env[_REEXECUTED] = "1"
-    env["LD_PRELOAD"] = ":".join(p for p in (lib, env.get("LD_PRELOAD", "")) if p)
+    lib = find_allocator()
+    if lib is not None:
+        env["LD_PRELOAD"] = ":".join(p for p in (lib, env.get("LD_PRELOAD", "")) if p)
+    elif (os.environ.get(ENV, "").strip().lower() in _OFF or platform.libc_ver()[0] != "glibc"
+          or "tcache_count" in env.get("GLIBC_TUNABLES", "")):
+        return
+    else:
+        env["GLIBC_TUNABLES"] = ":".join(p for p in (env.get("GLIBC_TUNABLES", ""), TCACHE_TUNABLE) if p)
     sys.stdout.flush()
     sys.stderr.flush()
     os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
+
+
+def tcache_enlarged() -> bool:
+    """Whether this process started with ``TCACHE_TUNABLE`` (glibc reads its tunables once, at start)."""
+    return TCACHE_TUNABLE in os.environ.get("GLIBC_TUNABLES", "").split(":")
+
+
+# torchhand's tensor cache ---------------------------------------------------------------------------------
+
+_SOURCE = Path(__file__).with_name("native") / "tensor_cache.cpp"
+_lib: ctypes.CDLL | None = None
+
+
+def _build_dir() -> Path:
+    """``$TORCHHAND_CACHE_DIR``, else ``$XDG_CACHE_HOME/torchhand``, else ``~/.cache/torchhand``."""
+    if os.environ.get("TORCHHAND_CACHE_DIR"):
+        return Path(os.environ["TORCHHAND_CACHE_DIR"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "torchhand"
+
+
+def build_tensor_cache() -> Path:
+    """The tensor cache's shared library, compiled on first use and kept in ``_build_dir()`` under a name
+    keyed by the source, torch's version and the compiler (``$CXX``, else ``c++``).
+
+    One compiler call on a source that includes only c10's headers (~1 s) rather than
+    ``torch.utils.cpp_extension.load``, which needs ninja on the PATH and builds a Python module."""
+    import hashlib
+    import subprocess
+
+    import torch
+
+    if not sys.platform.startswith("linux"):
+        raise RuntimeError("torchhand's tensor cache is built for Linux only (its link line is GNU ld's)")
+    cxx = os.environ.get("CXX", "c++")
+    key = hashlib.sha256(_SOURCE.read_bytes() + f"{torch.__version__} {cxx}".encode()).hexdigest()[:16]
+    out = _build_dir() / f"tensor_cache-{key}.so"
+    if out.is_file():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f"{out.name}.{os.getpid()}.tmp")  # then renamed: concurrent builds never see half a file
+    root = Path(torch.__file__).parent
+    cmd = [cxx, "-O2", "-std=c++17", "-shared", "-fPIC",
+           f"-D_GLIBCXX_USE_CXX11_ABI={int(torch._C._GLIBCXX_USE_CXX11_ABI)}", f"-I{root / 'include'}",
+           str(_SOURCE), f"-L{root / 'lib'}", "-lc10", f"-Wl,-rpath,{root / 'lib'}", "-o", str(tmp)]
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise RuntimeError(f"torchhand's tensor cache needs a C++ compiler: {cxx!r} not found (set CXX, or "
+                           "install g++; torch.compile needs one too)") from None
+    if res.returncode:
+        tmp.unlink(missing_ok=True)
+        raise RuntimeError(f"building torchhand's tensor cache failed:\n{' '.join(cmd)}\n{res.stderr[-2000:]}")
+    os.replace(tmp, out)
+    return out
+
+
+def _library() -> ctypes.CDLL:
+    global _lib
+    if _lib is None:
+        import torch  # noqa: F401  (c10 from torch's own directory, before the library links to it)
+
+        lib = ctypes.CDLL(str(build_tensor_cache()))
+        lib.torchhand_tensor_cache_install.argtypes = [ctypes.c_size_t, ctypes.c_size_t]
+        lib.torchhand_tensor_cache_installed.restype = ctypes.c_int
+        lib.torchhand_tensor_cache_stats.argtypes = [ctypes.POINTER(ctypes.c_int64)]
+        _lib = lib
+    return _lib
+
+
+def use_tensor_cache(limit_mb: float = 64.0, max_block_mb: float = 4.0) -> None:
+    """Make torchhand's tensor cache PyTorch's CPU allocator in this process (again: new limits).
+
+    Every CPU tensor allocated from now on comes from it; a freed block of at most ``max_block_mb`` is kept
+    for the next allocation of exactly its size while the cache holds at most ``limit_mb``, others go back
+    to the system.  Tensors allocated before keep their own allocator.  The paper's tracker peaks at
+    ~3 MB cached.  Not seen by ``torch.profiler``'s memory profiling.  Raises RuntimeError when it cannot
+    be built (no C++ compiler, not Linux)."""
+    for name, v in (("limit_mb", limit_mb), ("max_block_mb", max_block_mb)):
+        if not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
+            raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+    _library().torchhand_tensor_cache_install(int(limit_mb * 2**20), int(max_block_mb * 2**20))
+
+
+def stop_tensor_cache() -> None:
+    """Give PyTorch's default CPU allocator back its place (cached blocks stay until ``empty_tensor_cache``)."""
+    if _lib is not None:
+        _lib.torchhand_tensor_cache_uninstall()
+
+
+def empty_tensor_cache() -> None:
+    """Free every block the cache holds (blocks in use return to it, or to the system, when freed)."""
+    if _lib is not None:
+        _lib.torchhand_tensor_cache_empty()
+
+
+def tensor_cache_active() -> bool:
+    """Whether the tensor cache is PyTorch's CPU allocator now."""
+    return _lib is not None and bool(_lib.torchhand_tensor_cache_installed())
+
+
+def tensor_cache_stats() -> dict[str, int]:
+    """``hits`` and ``misses`` (allocations served from the cache or not, since it was first installed),
+    ``cached_bytes`` and ``peak_cached_bytes``; all zero when it was never installed."""
+    if _lib is None:
+        return {"hits": 0, "misses": 0, "cached_bytes": 0, "peak_cached_bytes": 0}
+    out = (ctypes.c_int64 * 4)()
+    _lib.torchhand_tensor_cache_stats(out)
+    return dict(zip(("hits", "misses", "cached_bytes", "peak_cached_bytes"), out))
+
+
+def allocation() -> str:
+    """What this process allocates with: e.g. ``libtcmalloc_minimal``, ``glibc + tcache 256 + tensor cache``,
+    ``glibc``."""
+    name = loaded_allocator()
+    if name == "glibc" and tcache_enlarged():
+        name += " + tcache 256"
+    return name + (" + tensor cache" if tensor_cache_active() else "")
+
+
+def speed_up_allocation() -> str:
+    """For a command's ``main``, first thing: re-execute on tcmalloc or jemalloc when one is installed, else
+    with glibc's thread cache enlarged (``reexec_with_allocator``, which then does not return); a process
+    on glibc gets the tensor cache unless ``TORCHHAND_MALLOC=system`` (a failed build is reported on stderr, and the process goes on
+    without it).  Returns ``allocation()``."""
+    reexec_with_allocator()
+    if loaded_allocator() == "glibc" and os.environ.get(ENV, "").strip().lower() not in _OFF:
+        try:
+            use_tensor_cache()
+        except RuntimeError as e:
+            print(f"torchhand: going on without the tensor cache: {e}", file=sys.stderr)
+    return allocation()
 
 
 if __name__ == "__main__":  # prints the library for LD_PRELOAD=$(python -m torchhand.allocator)

@@ -220,10 +220,10 @@ def cmd_track(a) -> int:
         writer.release()
     if out is not sys.stdout:
         out.close()
-    from .allocator import loaded_allocator
+    from .allocator import allocation
 
-    print(f"{len(seq)} frames, {1 / np.median(times):.1f} FPS (median), statuses {statuses}, malloc "
-          f"{loaded_allocator()}", file=sys.stderr)
+    print(f"{len(seq)} frames, {1 / np.median(times):.1f} FPS (median), statuses {statuses}, allocation "
+          f"{allocation()}", file=sys.stderr)
     return 0
 
 
@@ -346,15 +346,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Commands that track: run as a program (not called with argv), they re-execute once on tcmalloc when it
-# is installed (torchhand/allocator.py: the compiled optimizer ~15% faster, the results unchanged).
+# is installed, else install the tensor cache (torchhand/allocator.py: the compiled optimizer ~10-15%
+# faster either way, the results unchanged).
 _TRACKING_COMMANDS = ("demo", "track", "eval", "bench")
 
 
 def main(argv=None) -> int:
     if argv is None and sys.argv[1:2] and sys.argv[1] in _TRACKING_COMMANDS and not {"-h", "--help"} & set(sys.argv):
-        from .allocator import reexec_with_allocator
+        from .allocator import speed_up_allocation
 
-        reexec_with_allocator()
+        speed_up_allocation()
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["bench"] and argv[1:2] not in (["-h"], ["--help"]):
         # argparse.REMAINDER in a subparser refuses a leading "--option": hand the rest over directly
