@@ -6,7 +6,6 @@ An implementation of Qian et al., "Realtime and Robust Hand Tracking from Depth"
     tracker = th.Tracker(th.TrackerConfig.load("paper.yaml"))
     result = tracker.step(depth_mm)          # FrameResult: pose (26,), joints (21, 3), status, timings
 """
-from .allocator import stop_tensor_cache, tensor_cache_stats, use_tensor_cache
 from .cost import Cost, CostConfig, CostTerms, ObservationTensors
 from .model.hand import HandModel, SphereTable
 from .model.layout import DOF_NAMES, EVAL_JOINTS, JOINT_NAMES
@@ -17,6 +16,22 @@ from .sensing.observation import DepthInputError, Observation, ObservationConfig
 from .tracker import FrameResult, Tracker, TrackerConfig
 
 __version__ = "0.1.0"
+# torchhand.allocator is also a script (python -m torchhand.allocator), so the package must not import it
+# itself (runpy warns when it finds the module imported already): its public functions load on first use.
+_ALLOCATOR_API = ("stop_tensor_cache", "tensor_cache_stats", "use_tensor_cache")
+
+
+def __getattr__(name: str):
+    if name in _ALLOCATOR_API:
+        from . import allocator
+
+        return getattr(allocator, name)
+    raise AttributeError(f"module 'torchhand' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted({*globals(), *_ALLOCATOR_API})
+
 __all__ = [
     "Camera", "Cost", "CostConfig", "CostTerms", "DOF_NAMES", "DepthInputError", "EVAL_JOINTS", "FrameResult",
     "HandModel", "JOINT_NAMES", "Observation", "ObservationConfig", "ObservationTensors", "OptimConfig",
