@@ -3,6 +3,7 @@ cache, and on each installed alternative malloc (tcmalloc, jemalloc; torchhand/a
 a fresh process, alternating rounds.
 
     python benchmarks/bench_allocator.py [--rounds 3] [--frames 30] [--markdown out.md]
+    python benchmarks/bench_allocator.py --paired 60     # the tensor cache alone, paired in one process
 
 Per process: the 30-frame synthetic subject-1 clip tracked three times (per-stage medians, the first frame
 left out; the mean 6-joint error of the first pass) and the optimizer alone on one frame (median of 30
@@ -22,31 +23,47 @@ from pathlib import Path
 _STAGES = ("preprocess", "detect", "init", "optimize", "total")
 
 
+def _paper_compiled():
+    from dataclasses import replace
+
+    from torchhand import TrackerConfig
+
+    base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
+    return replace(base, optim=replace(base.optim, compile=True))
+
+
+def _first_frame(depths, poses, cfg):
+    """(model, observation, initial particles) of the clip's first frame, as bench_tracker's _opt_ms starts."""
+    import torch
+
+    from torchhand import Camera, HandModel, init_particles, observe
+    from torchhand.cost import ObservationTensors
+    from torchhand.tracker import wrist_cut_plane
+
+    model = HandModel(scale=1.1)
+    theta = poses[0].float()
+    obs = ObservationTensors.from_observation(observe(depths[0], Camera.msra(), generator=torch.Generator().manual_seed(0),
+                                                      cut=wrist_cut_plane(model, theta, 15)))
+    return model, obs, init_particles(model, theta, cfg.optim.num_particles, torch.Generator().manual_seed(0))
+
+
 def _worker(clip_dir: str, frames: int) -> dict:
     import numpy as np
     import torch
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_tracker as bt
-    from dataclasses import replace
 
-    from torchhand import Camera, HandModel, Optimizer, TrackerConfig, init_particles, observe
+    from torchhand import Optimizer
     from torchhand.allocator import allocation, speed_up_allocation, tensor_cache_stats
-    from torchhand.cost import ObservationTensors
-    from torchhand.tracker import wrist_cut_plane
 
     speed_up_allocation()  # the parent chose the preload and TORCHHAND_MALLOC; this never re-executes
     torch.set_num_threads(2)
     depths, joints, poses, _ = bt._clip(frames, clip_dir)
-    base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
-    cfg = replace(base, optim=replace(base.optim, compile=True))
+    cfg = _paper_compiled()
     stages, errors, _, _ = bt._track(cfg, depths, joints, poses, cycles=3)
-    model = HandModel(scale=1.1)
-    theta = poses[0].float()
-    obs = ObservationTensors.from_observation(observe(depths[0], Camera.msra(), generator=torch.Generator().manual_seed(0),
-                                                      cut=wrist_cut_plane(model, theta, 15)))
-    init = init_particles(model, theta, cfg.optim.num_particles, torch.Generator().manual_seed(0))
-    optimizer_ms, _ = bt._opt_ms(model, cfg.optim, obs, theta, 30)
+    model, obs, init = _first_frame(depths, poses, cfg)
+    optimizer_ms, _ = bt._opt_ms(model, cfg.optim, obs, poses[0].float(), 30)
     r = Optimizer(model, cfg.optim)(obs, init, torch.Generator().manual_seed(1))  # _opt_ms's start and seed
     return {"allocator": allocation(), "cache_peak_mb": tensor_cache_stats()["peak_cached_bytes"] / 2**20,
             "stages_ms": bt._stage_medians(stages),
@@ -54,15 +71,65 @@ def _worker(clip_dir: str, frames: int) -> dict:
             "best_cost": float(r.best_cost)}
 
 
-def _variants() -> list[tuple[str, str | None, str, str]]:
-    """(name, library to preload or None, TORCHHAND_MALLOC, GLIBC_TUNABLES): glibc; glibc with the tensor
-    cache alone (what ``use_tensor_cache()`` gives a running process); with glibc's thread cache enlarged
-    too (what the commands run on without tcmalloc); then every installed candidate."""
-    from torchhand.allocator import TCACHE_TUNABLE, installed
+def _variants() -> list[tuple[str, str | None, str]]:
+    """(name, library to preload or None, TORCHHAND_MALLOC): glibc, glibc with the tensor cache (what the
+    commands run on without tcmalloc), then every installed candidate."""
+    from torchhand.allocator import installed
 
-    return [("glibc", None, "system", ""), ("glibc + tensor cache", None, "cache", ""),
-            ("glibc + tcache 256 + tensor cache", None, "cache", TCACHE_TUNABLE),
-            *((stem, lib, "system", "") for stem, lib in installed())]
+    return [("glibc", None, "system"), ("glibc + tensor cache", None, "cache"),
+            *((stem, lib, "system") for stem, lib in installed())]
+
+
+def _paired(pairs: int) -> str:
+    """The optimizer on one frame, in this process, with the tensor cache and with c10's allocator in turn
+    (cache, default, cache, ...; each timed call after an untimed one on the same allocator): the median of
+    per-pair ratios, robust to the machine's minute-scale load changes that fresh processes see."""
+    import time
+
+    import torch
+    from tqdm import tqdm
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_tracker as bt
+
+    from torchhand import Optimizer
+    from torchhand.allocator import loaded_allocator, stop_tensor_cache, use_tensor_cache
+
+    if loaded_allocator() != "glibc":
+        raise SystemExit(f"bench_allocator --paired: this process runs on {loaded_allocator()}; the tensor cache "
+                         "is for glibc (unset LD_PRELOAD)")
+    torch.set_num_threads(2)
+    depths, _, poses, _ = bt._clip(2)
+    cfg = _paper_compiled()
+    model, obs, init = _first_frame(depths, poses, cfg)
+    opt = Optimizer(model, cfg.optim)
+
+    def timed():
+        t0 = time.perf_counter()
+        r = opt(obs, init, torch.Generator().manual_seed(1))
+        return time.perf_counter() - t0, float(r.best_cost)
+
+    timed()  # the compile
+    load0 = os.getloadavg()[0]
+    rows, costs = [], set()
+    for _ in tqdm(range(pairs), desc="pairs"):
+        out = []
+        for cache in (True, False):
+            use_tensor_cache() if cache else stop_tensor_cache()
+            timed()
+            t, c = timed()
+            out.append(t)
+            costs.add(c)
+        rows.append(out)
+    stop_tensor_cache()
+    med = [statistics.median(r[i] for r in rows) * 1e3 for i in (0, 1)]
+    ratio = statistics.median(a / b for a, b in rows)
+    return (f"bench_allocator --paired: {os.cpu_count()} cores, torch {torch.__version__}, 2 threads, glibc, "
+            f"load average {load0:.1f}; the paper's compiled "
+            f"optimizer on one frame, {pairs} alternating pairs\n\n"
+            "| allocator | ms per frame (median) | median paired ratio | same best cost |\n|---|---|---|---|\n"
+            f"| tensor cache | {med[0]:.2f} | {ratio:.3f} | {'yes' if len(costs) == 1 else 'NO'} |\n"
+            f"| c10's default (posix_memalign) | {med[1]:.2f} | 1 | |")
 
 
 def main(argv=None) -> int:
@@ -70,10 +137,18 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--frames", type=int, default=30)
     p.add_argument("--markdown", default=None)
+    p.add_argument("--paired", type=int, default=0, metavar="PAIRS",
+                   help="instead: the tensor cache against c10's allocator in this process, PAIRS alternating calls")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # the clip directory, in a child process
     a = p.parse_args(argv)
     if a.worker:
         print(json.dumps(_worker(a.worker, a.frames)))
+        return 0
+    if a.paired:
+        text = _paired(a.paired)
+        print(text)
+        if a.markdown:
+            Path(a.markdown).write_text(text + "\n")
         return 0
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_tracker as bt
@@ -85,12 +160,10 @@ def main(argv=None) -> int:
     runs: dict[str, list[dict]] = {name: [] for name, *_ in variants}
     with tqdm(total=a.rounds * len(variants), desc="processes") as bar:
         for _ in range(a.rounds):
-            for name, lib, mode, tunables in variants:
-                env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "GLIBC_TUNABLES")}
-                env["TORCHHAND_MALLOC_REEXECUTED"] = "1"  # the child runs on exactly this environment
+            for name, lib, mode in variants:
+                env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+                env["TORCHHAND_MALLOC_REEXECUTED"] = "1"  # the child runs on exactly this preload
                 env["TORCHHAND_MALLOC"] = mode
-                if tunables:
-                    env["GLIBC_TUNABLES"] = tunables
                 if lib:
                     env["LD_PRELOAD"] = lib
                 cmd = [sys.executable, __file__, "--worker", str(clip_dir), "--frames", str(a.frames)]
@@ -120,7 +193,7 @@ def main(argv=None) -> int:
     L += ["", "per round, total ms: " + "; ".join(
         f"{name} " + " / ".join(f"{r['stages_ms']['total']:.1f}" for r in runs[name]) for name, *_ in variants),
           f"mean 6-joint error {ref['error_mm']:.2f} mm, optimizer best cost {ref['best_cost']:.4f}; the tensor "
-          f"cache held at most {max(r['cache_peak_mb'] for r in runs['glibc + tcache 256 + tensor cache']):.1f} MB"]
+          f"cache held at most {max(r['cache_peak_mb'] for r in runs['glibc + tensor cache']):.1f} MB"]
     text = "\n".join(L)
     print(text)
     if a.markdown:

@@ -1,6 +1,6 @@
-"""Faster allocation (torchhand/allocator.py): which malloc to preload, when the process re-executes (on a
-preload, or with glibc's thread cache enlarged), a real re-execution, and torchhand's tensor cache (its
-reuse, limits, build errors and that it changes no result)."""
+"""Faster allocation (torchhand/allocator.py): which malloc to preload, when the process re-executes, a real
+re-execution, and torchhand's tensor cache (its reuse, limits, build errors and that it changes no
+result)."""
 from __future__ import annotations
 
 import os
@@ -89,35 +89,10 @@ def test_no_reexecution(monkeypatch, case):
         monkeypatch.setenv(allocator._REEXECUTED, "1")
     elif case == "on tcmalloc already":
         monkeypatch.setattr(allocator, "loaded_allocator", lambda: "libtcmalloc_minimal")
-    else:  # nothing to preload, and glibc's tunables not wanted either
+    else:
         monkeypatch.setattr(allocator, "find_allocator", lambda: None)
-        monkeypatch.setenv(allocator.ENV, "system")
     allocator.reexec_with_allocator()
     assert calls == []
-
-
-@pytest.mark.parametrize("before, after", [(None, allocator.TCACHE_TUNABLE),
-                                           ("glibc.malloc.mmap_threshold=4096",
-                                            "glibc.malloc.mmap_threshold=4096:" + allocator.TCACHE_TUNABLE),
-                                           ("glibc.malloc.tcache_count=7", None)])
-def test_without_a_preload_glibcs_thread_cache_is_enlarged(monkeypatch, before, after):
-    """Nothing to preload: re-execute with the tcache tunable added to the user's own, unless the user set a
-    tcache count already (then no re-execution)."""
-    calls = _record_exec(monkeypatch)
-    for var in (allocator._REEXECUTED, allocator.ENV, "GLIBC_TUNABLES", "LD_PRELOAD"):
-        monkeypatch.delenv(var, raising=False)
-    if before:
-        monkeypatch.setenv("GLIBC_TUNABLES", before)
-    monkeypatch.setattr(allocator, "loaded_allocator", lambda: "glibc")
-    monkeypatch.setattr(allocator, "find_allocator", lambda: None)
-    if after is None:
-        allocator.reexec_with_allocator()
-        assert calls == []
-        return
-    with pytest.raises(_Exec):
-        allocator.reexec_with_allocator()
-    (_, _, env), = calls
-    assert env["GLIBC_TUNABLES"] == after and "LD_PRELOAD" not in env and env[allocator._REEXECUTED] == "1"
 
 
 def test_only_tracking_commands_reexecute(monkeypatch):
@@ -162,12 +137,12 @@ def test_a_real_process_reexecutes_on_the_installed_allocator():
     assert _probe() == allocator.stem_of(lib)
 
 
-def test_a_real_process_on_glibc_gets_the_thread_cache_and_the_tensor_cache():
-    """TORCHHAND_MALLOC=cache: no preload even where tcmalloc is installed; one re-execution with the
-    tunable, then the tensor cache built (or found) and installed."""
+def test_a_real_process_on_glibc_gets_the_tensor_cache():
+    """TORCHHAND_MALLOC=cache: no preload even where tcmalloc is installed; the tensor cache built (or
+    found) and installed, and a freed block serving the next tensor of its size."""
     code = ("import torch; from torchhand.allocator import speed_up_allocation; a = speed_up_allocation(); "
             "x = torch.empty(1000); p = x.data_ptr(); del x; print(a, torch.empty(1000).data_ptr() == p)")
-    assert _probe(code, **{allocator.ENV: "cache"}) == "glibc + tcache 256 + tensor cache True"
+    assert _probe(code, **{allocator.ENV: "cache"}) == "glibc + tensor cache True"
     assert _probe(code, **{allocator.ENV: "system"}).startswith("glibc ")  # then: glibc, no reuse promised
 
 

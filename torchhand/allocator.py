@@ -5,33 +5,34 @@ Why: the compiled optimizer's C++ wrapper allocates every intermediate buffer of
 every iteration (~100 small buffers per ICP step, ~20,000 per frame; inductor's memory planner, which
 would pool them, does not compile with the scan's subgraphs in torch 2.13), and PyTorch allocates CPU
 tensors with ``posix_memalign``, which in glibc skips the thread cache and takes the slow path each
-time.  Two cures, measured on this project's 2-core machine with the poses bitwise the same
-(benchmarks/README.md, ``benchmarks/bench_allocator.py``):
+time.  Measured on this project's 2-core machine with the poses bitwise the same (benchmarks/README.md,
+``benchmarks/bench_allocator.py``: the paper's compiled tracker, three alternating rounds of fresh
+processes, glibc 20.8 FPS):
 
-- tcmalloc serves them from its per-thread cache: the paper's compiled optimizer 40 -> 34 ms per frame.
-  A process cannot swap its malloc once it runs, so the command line re-executes itself once with
-  ``LD_PRELOAD`` (as Intel's ``ipexrun`` launcher does); library users can start Python the same way::
+- tcmalloc serves them from its per-thread cache: 24.3 FPS.  A process cannot swap its malloc once it
+  runs, so the command line re-executes itself once with ``LD_PRELOAD`` (as Intel's ``ipexrun`` launcher
+  does); library users can start Python the same way::
 
       LD_PRELOAD=$(python -m torchhand.allocator) python my_tracking_script.py
 
   On Debian/Ubuntu, ``apt install libtcmalloc-minimal4`` provides tcmalloc; it is not on PyPI.
-- The tensor cache (``use_tensor_cache``; ``native/tensor_cache.cpp``) replaces PyTorch's CPU allocator
-  in a running process by one that keeps freed blocks by size and hands them out again: 40.0 -> 36.2 ms,
-  as fast as tcmalloc, with nothing to install (it is compiled once, in about a second, by the C++
-  compiler torch.compile needs anyway).  Commands install it when they run on glibc; from the API::
+- Without it, nothing to install: the tensor cache (``use_tensor_cache``; ``native/tensor_cache.cpp``,
+  compiled once in about a second by the C++ compiler torch.compile needs anyway) replaces PyTorch's CPU
+  allocator in the running process by one that keeps freed blocks by size and hands them out again:
+  22.8 FPS (the optimizer 0.90x its time on c10's allocator, paired in one process).  The commands
+  install it when they run on glibc; from the API::
 
       import torchhand as th
       th.use_tensor_cache()
 
 ``TORCHHAND_MALLOC``: unset = the first of ``CANDIDATES`` the dynamic loader finds, else glibc with the
-tensor cache; ``cache`` = glibc with the tensor cache; ``system`` = glibc, nothing changed; a path =
-preload that library.
+tensor cache; ``cache`` = glibc with the tensor cache (no preload); ``system`` = glibc, nothing changed;
+a path = preload that library.
 """
 from __future__ import annotations
 
 import ctypes.util
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -43,10 +44,6 @@ CANDIDATES = (("tcmalloc_minimal", "libtcmalloc_minimal"), ("tcmalloc", "libtcma
               ("jemalloc", "libjemalloc"))
 _OFF = ("system", "glibc", "off", "none", "0")
 _CACHE = "cache"  # TORCHHAND_MALLOC=cache: no preload, the tensor cache
-# glibc keeps at most 7 freed chunks per size in a thread's cache (tcache); the compiled wrapper frees ~100
-# tensors' small objects (TensorImpl, StorageImpl, ...) per ICP step, and the rest take _int_malloc/_int_free:
-# 3% of the optimizer's samples with the tensor cache in place, 0.7% with 256 (as with 2000; 64: 2.2%).
-TCACHE_TUNABLE = "glibc.malloc.tcache_count=256"
 
 
 def find_allocator() -> str | None:
@@ -91,30 +88,20 @@ def loaded_allocator() -> str:
 
 
 def reexec_with_allocator() -> None:
-    """Re-execute this process (same interpreter, options and arguments) with the allocator preloaded, or,
-    when none is found, with glibc's thread cache enlarged (``TCACHE_TUNABLE``); not when it already runs on
-    a preloaded allocator, was re-executed already, or ``TORCHHAND_MALLOC`` is ``system`` (then it returns
-    and the caller goes on as it is).  Call it first thing in a command's ``main``."""
+    """Re-execute this process (same interpreter, options and arguments) with the allocator preloaded,
+    unless it already runs on one, was re-executed already, or none is found (then it returns and the
+    caller goes on with glibc's malloc).  Call it first thing in a command's ``main``."""
     if not sys.platform.startswith("linux") or os.environ.get(_REEXECUTED) or loaded_allocator() != "glibc":
+        return
+    lib = find_allocator()
+    if lib is None:
         return
     env = dict(os.environ)
     env[_REEXECUTED] = "1"
-    lib = find_allocator()
-    if lib is not None:
-        env["LD_PRELOAD"] = ":".join(p for p in (lib, env.get("LD_PRELOAD", "")) if p)
-    elif (os.environ.get(ENV, "").strip().lower() in _OFF or platform.libc_ver()[0] != "glibc"
-          or "tcache_count" in env.get("GLIBC_TUNABLES", "")):
-        return
-    else:
-        env["GLIBC_TUNABLES"] = ":".join(p for p in (env.get("GLIBC_TUNABLES", ""), TCACHE_TUNABLE) if p)
+    env["LD_PRELOAD"] = ":".join(p for p in (lib, env.get("LD_PRELOAD", "")) if p)
     sys.stdout.flush()
     sys.stderr.flush()
     os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
-
-
-def tcache_enlarged() -> bool:
-    """Whether this process started with ``TCACHE_TUNABLE`` (glibc reads its tunables once, at start)."""
-    return TCACHE_TUNABLE in os.environ.get("GLIBC_TUNABLES", "").split(":")
 
 
 # torchhand's tensor cache ---------------------------------------------------------------------------------
@@ -179,14 +166,18 @@ def _library() -> ctypes.CDLL:
     return _lib
 
 
-def use_tensor_cache(limit_mb: float = 64.0, max_block_mb: float = 4.0) -> None:
+def use_tensor_cache(limit_mb: float = 64.0, max_block_mb: float = 0.0625) -> None:
     """Make torchhand's tensor cache PyTorch's CPU allocator in this process (again: new limits).
 
     Every CPU tensor allocated from now on comes from it; a freed block of at most ``max_block_mb`` is kept
     for the next allocation of exactly its size while the cache holds at most ``limit_mb``, others go back
-    to the system.  Tensors allocated before keep their own allocator.  The paper's tracker peaks at
-    ~3 MB cached.  Not seen by ``torch.profiler``'s memory profiling.  Raises RuntimeError when it cannot
-    be built (no C++ compiler, not Linux)."""
+    to the system.  Tensors allocated before keep their own allocator.  Not seen by ``torch.profiler``'s
+    memory profiling.  Raises RuntimeError when it cannot be built (no C++ compiler, not Linux).
+
+    Why 64 KB blocks: the compiled optimizer's buffers are smaller (at most (3, 69, 32) floats, 26 KB), and
+    every cached block pins its place in glibc's heap: an eager 128-particle PSO frame, whose temporaries
+    are megabytes, grows the process by 66 MB with 64 KB blocks, 120 MB with 4 MB ones (3 MB uncached);
+    the optimizer is as fast either way (paired ratio 0.91 / 0.90 against c10's allocator)."""
     for name, v in (("limit_mb", limit_mb), ("max_block_mb", max_block_mb)):
         if not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
             raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
@@ -221,24 +212,20 @@ def tensor_cache_stats() -> dict[str, int]:
 
 
 def allocation() -> str:
-    """What this process allocates with: e.g. ``libtcmalloc_minimal``, ``glibc + tcache 256 + tensor cache``,
-    ``glibc``."""
-    name = loaded_allocator()
-    if name == "glibc" and tcache_enlarged():
-        name += " + tcache 256"
-    return name + (" + tensor cache" if tensor_cache_active() else "")
+    """What this process allocates with: e.g. ``libtcmalloc_minimal``, ``glibc + tensor cache``, ``glibc``."""
+    return loaded_allocator() + (" + tensor cache" if tensor_cache_active() else "")
 
 
 def speed_up_allocation() -> str:
-    """For a command's ``main``, first thing: re-execute on tcmalloc or jemalloc when one is installed, else
-    with glibc's thread cache enlarged (``reexec_with_allocator``, which then does not return); a process
-    on glibc gets the tensor cache unless ``TORCHHAND_MALLOC=system`` (a failed build is reported on stderr, and the process goes on
+    """For a command's ``main``, first thing: re-execute on tcmalloc or jemalloc when one is installed
+    (``reexec_with_allocator``, which then does not return); a process left on glibc gets the tensor cache
+    unless ``TORCHHAND_MALLOC=system`` (a failed build is reported on stderr, and the process goes on
     without it).  Returns ``allocation()``."""
     reexec_with_allocator()
     if loaded_allocator() == "glibc" and os.environ.get(ENV, "").strip().lower() not in _OFF:
         try:
             use_tensor_cache()
-        except RuntimeError as e:
+        except (RuntimeError, OSError) as e:  # OSError: the build directory not writable (TORCHHAND_CACHE_DIR)
             print(f"torchhand: going on without the tensor cache: {e}", file=sys.stderr)
     return allocation()
 
