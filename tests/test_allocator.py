@@ -260,3 +260,31 @@ def test_commands_on_glibc_get_the_tensor_cache(monkeypatch, capsys):
         assert "going on without the tensor cache: no compiler here" in capsys.readouterr().err
     finally:
         allocator.stop_tensor_cache()
+
+
+def test_a_fork_while_another_thread_holds_the_cache_does_not_deadlock_the_child(tensor_cache):
+    """A thread holds the cache's lock (as an allocation does, for a moment) while the main thread forks:
+    fork waits for it (pthread_atfork), so the child's copy is unlocked and the child can allocate.
+    Without the handlers the child blocks on its first tensor; it is given 20 s (it needs ~0.1)."""
+    import threading
+    import time
+
+    import torch
+
+    holder = threading.Thread(target=allocator._lib.torchhand_tensor_cache_hold_lock, args=(300,))
+    holder.start()
+    time.sleep(0.05)  # the holder is inside its 300 ms
+    pid = os.fork()
+    if pid == 0:  # the child: allocate through the cache, then leave without Python's shutdown
+        os._exit(0 if torch.empty(1234).numel() == 1234 else 1)
+    holder.join()
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        done, status = os.waitpid(pid, os.WNOHANG)
+        if done:
+            assert os.waitstatus_to_exitcode(status) == 0
+            return
+        time.sleep(0.05)
+    os.kill(pid, 9)
+    os.waitpid(pid, 0)
+    pytest.fail("the forked child deadlocked on the tensor cache's lock")

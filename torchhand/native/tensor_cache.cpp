@@ -14,9 +14,13 @@
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
 
+#include <pthread.h>
+
+#include <chrono>
 #include <cstddef>
 #include <cstdint>
 #include <mutex>
+#include <thread>
 #include <unordered_map>
 #include <vector>
 
@@ -91,11 +95,18 @@ TensorCache* the_allocator() {
   return a;
 }
 
+// A fork while another thread holds the cache's lock would leave the child's copy locked forever: fork
+// waits for the lock, and both sides release it.
+void before_fork() { cache().mu.lock(); }
+void after_fork() { cache().mu.unlock(); }
+
 }  // namespace
 
 // Priority 1 outranks c10's default (0); uninstall hands the place back at the same priority.
 extern "C" {
 void torchhand_tensor_cache_install(std::size_t limit, std::size_t max_block) {
+  static const int at_fork = pthread_atfork(&before_fork, &after_fork, &after_fork);
+  (void)at_fork;
   {
     std::lock_guard<std::mutex> guard(cache().mu);
     cache().limit = limit;
@@ -118,6 +129,12 @@ void torchhand_tensor_cache_empty() {
     cache().cached = 0;
   }
   for (void* b : blocks) c10::free_cpu(b);
+}
+
+// For the tests: hold the cache's lock for a while, as an allocating thread does for a moment.
+void torchhand_tensor_cache_hold_lock(int ms) {
+  std::lock_guard<std::mutex> guard(cache().mu);
+  std::this_thread::sleep_for(std::chrono::milliseconds(ms));
 }
 
 // hits, misses, cached bytes, peak cached bytes
