@@ -21,6 +21,7 @@ import sys
 from pathlib import Path
 
 _STAGES = ("preprocess", "detect", "init", "optimize", "total")
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_tracker's clip, tracking loop and timings
 
 
 def _paper_compiled():
@@ -51,7 +52,6 @@ def _worker(clip_dir: str, frames: int) -> dict:
     import numpy as np
     import torch
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_tracker as bt
 
     from torchhand import Optimizer
@@ -89,7 +89,6 @@ def _paired(pairs: int) -> str:
     import torch
     from tqdm import tqdm
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_tracker as bt
 
     from torchhand import Optimizer
@@ -132,41 +131,24 @@ def _paired(pairs: int) -> str:
             f"| c10's default (posix_memalign) | {med[1]:.2f} | 1 | |")
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--rounds", type=int, default=3)
-    p.add_argument("--frames", type=int, default=30)
-    p.add_argument("--markdown", default=None)
-    p.add_argument("--paired", type=int, default=0, metavar="PAIRS",
-                   help="instead: the tensor cache against c10's allocator in this process, PAIRS alternating calls")
-    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # the clip directory, in a child process
-    a = p.parse_args(argv)
-    if a.worker:
-        print(json.dumps(_worker(a.worker, a.frames)))
-        return 0
-    if a.paired:
-        text = _paired(a.paired)
-        print(text)
-        if a.markdown:
-            Path(a.markdown).write_text(text + "\n")
-        return 0
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
+def _rounds(rounds: int, frames: int) -> str:
+    """Every variant a fresh process, ``rounds`` alternating rounds: the table of medians over rounds."""
     import bench_tracker as bt
     from tqdm import tqdm
 
     variants = _variants()
-    _, _, _, clip_dir = bt._clip(a.frames)
+    _, _, _, clip_dir = bt._clip(frames)
     load0 = os.getloadavg()[0]
     runs: dict[str, list[dict]] = {name: [] for name, *_ in variants}
-    with tqdm(total=a.rounds * len(variants), desc="processes") as bar:
-        for _ in range(a.rounds):
+    with tqdm(total=rounds * len(variants), desc="processes") as bar:
+        for _ in range(rounds):
             for name, lib, mode in variants:
                 env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
                 env["TORCHHAND_MALLOC_REEXECUTED"] = "1"  # the child runs on exactly this preload
                 env["TORCHHAND_MALLOC"] = mode
                 if lib:
                     env["LD_PRELOAD"] = lib
-                cmd = [sys.executable, __file__, "--worker", str(clip_dir), "--frames", str(a.frames)]
+                cmd = [sys.executable, __file__, "--worker", str(clip_dir), "--frames", str(frames)]
                 res = subprocess.run(cmd, capture_output=True, text=True, env=env)
                 if res.returncode:
                     raise RuntimeError(f"{name} worker failed:\n{res.stderr[-2000:]}")
@@ -179,7 +161,7 @@ def main(argv=None) -> int:
 
     ref = runs["glibc"][0]
     L = [f"bench_allocator: {os.cpu_count()} cores, torch {torch.__version__}, 2 threads, paper tracker compiled, "
-         f"{a.frames}-frame clip x 3 passes per process, {a.rounds} rounds alternating; load average "
+         f"{frames}-frame clip x 3 passes per process, {rounds} rounds alternating; load average "
          f"{load0:.1f} at start, {os.getloadavg()[0]:.1f} at end", "",
          "| allocation | " + " | ".join(f"{s} (ms)" for s in _STAGES) + " | FPS | optimizer alone (ms) | "
          "results as glibc's |", "|---" * (len(_STAGES) + 4) + "|"]
@@ -194,7 +176,22 @@ def main(argv=None) -> int:
         f"{name} " + " / ".join(f"{r['stages_ms']['total']:.1f}" for r in runs[name]) for name, *_ in variants),
           f"mean 6-joint error {ref['error_mm']:.2f} mm, optimizer best cost {ref['best_cost']:.4f}; the tensor "
           f"cache held at most {max(r['cache_peak_mb'] for r in runs['glibc + tensor cache']):.1f} MB"]
-    text = "\n".join(L)
+    return "\n".join(L)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--markdown", default=None)
+    p.add_argument("--paired", type=int, default=0, metavar="PAIRS",
+                   help="instead: the tensor cache against c10's allocator in this process, PAIRS alternating calls")
+    p.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # the clip directory, in a child process
+    a = p.parse_args(argv)
+    if a.worker:
+        print(json.dumps(_worker(a.worker, a.frames)))
+        return 0
+    text = _paired(a.paired) if a.paired else _rounds(a.rounds, a.frames)
     print(text)
     if a.markdown:
         Path(a.markdown).write_text(text + "\n")
