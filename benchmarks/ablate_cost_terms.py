@@ -121,22 +121,17 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     from tqdm import tqdm
 
-    from torchhand import Camera, HandModel, OptimConfig, Optimizer, init_particles, observe
+    from bench_tracker import _rendered_frame
+
+    from torchhand import OptimConfig, Optimizer
     from torchhand.cost import ObservationTensors
-    from torchhand.synth import render_frame
-    from torchhand.synth.motion import subject1_motion
-    from torchhand.tracker import wrist_cut_plane
 
     probes = [pr for pr in PROBES if not a.only or any(w in pr[0] for w in a.only)]
     if not probes:
         p.error(f"no probe matches {a.only}; probes: {[pr[0] for pr in PROBES]}")
-    model = HandModel(scale=1.1)
-    theta = torch.as_tensor(subject1_motion())[0].float()
-    obs = observe(render_frame(theta, scale=1.1, seed=0), Camera.msra(), generator=torch.Generator().manual_seed(0),
-                  cut=wrist_cut_plane(model, theta, 15))
     cfg = OptimConfig(compile=True)
+    model, obs, init = _rendered_frame(0, cfg.num_particles)
     opt = Optimizer(model, cfg)
-    init = init_particles(model, theta, cfg.num_particles, torch.Generator().manual_seed(0))
     ot = ObservationTensors.from_observation(obs)
 
     def args():  # the shipped optimizer's inputs, fresh each call (a frame function may not alias them)

@@ -34,19 +34,14 @@ def main(argv=None) -> int:
                    help="run the shipped variant and those whose name contains one of these words")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    from torchhand import Camera, HandModel, OptimConfig, Optimizer, init_particles, observe
+    from bench_tracker import _rendered_frame
+
+    from torchhand import OptimConfig, Optimizer
     from torchhand.cost import ObservationTensors
     from torchhand.optim import icp_pso
-    from torchhand.synth import render_frame
-    from torchhand.synth.motion import subject1_motion
-    from torchhand.tracker import wrist_cut_plane
 
-    model = HandModel(scale=1.1)
-    theta = torch.as_tensor(subject1_motion())[0].float()
-    obs = observe(render_frame(theta, scale=1.1, seed=0), Camera.msra(), generator=torch.Generator().manual_seed(0),
-                  cut=wrist_cut_plane(model, theta, 15))
+    model, obs, init = _rendered_frame(0, 32)
     ot = ObservationTensors.from_observation(obs)
-    init = init_particles(model, theta, 32, torch.Generator().manual_seed(0))
     shipped = (dict(icp_pso._OPTIONS), icp_pso._LOOP)
     # (name, inductor options, loop, compiled, OptimConfig settings)
     variants = [

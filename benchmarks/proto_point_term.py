@@ -205,9 +205,9 @@ def _median_us(f, n: int = 500) -> float:
 def main() -> int:
     from torch.utils.cpp_extension import load_inline
 
-    from torchhand import HandModel
+    from bench_tracker import _rendered_frame
+
     from torchhand.cost import nearest_sphere_t, point_residuals_t
-    from torchhand.synth.motion import subject1_motion
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
@@ -215,19 +215,10 @@ def main() -> int:
                       extra_cflags=["-O3", "-march=native", "-fno-math-errno", "-fno-trapping-math"],
                       build_directory=tempfile.mkdtemp(prefix="torchhand_proto_"), verbose=False)
     build = time.perf_counter() - t0
-    from torchhand import Camera, observe
-    from torchhand.optim.particles import init_particles
-    from torchhand.synth import render_frame
-    from torchhand.tracker import wrist_cut_plane
-
     S, K, N = 256, 48, 32
     g = torch.Generator().manual_seed(0)
-    model = HandModel(scale=1.1)
-    theta = torch.as_tensor(subject1_motion())[40].float()
-    obs = observe(render_frame(theta, scale=1.1, seed=0), Camera.msra(), generator=torch.Generator().manual_seed(0),
-                  cut=wrist_cut_plane(model, theta, 15))
+    model, obs, parts = _rendered_frame(40, N)
     pts = obs.sampled.float().T.contiguous()
-    parts = init_particles(model, theta, N, torch.Generator().manual_seed(0))
     cen = model.forward_channels(parts.T.contiguous())[0].contiguous()
     tan = (torch.randn(3, K, N, generator=g) * 20).contiguous()
     rad = model.radii.float().contiguous()
