@@ -1,9 +1,10 @@
 """What the allocator buys: the paper's compiled tracker on glibc's malloc, on glibc with torchhand's tensor
-cache, and on each installed alternative malloc (tcmalloc, jemalloc; torchhand/allocator.py), every variant
-a fresh process, alternating rounds.
+cache, on glibc tuned with it, and on each installed alternative malloc (tcmalloc, jemalloc;
+torchhand/allocator.py), every variant a fresh process, alternating rounds.
 
     python benchmarks/bench_allocator.py [--rounds 3] [--frames 30] [--markdown out.md]
     python benchmarks/bench_allocator.py --paired 60     # the tensor cache alone, paired in one process
+    python benchmarks/bench_allocator.py --paired-processes 60  # glibc tuned or not, two processes in turn
 
 Per process: the 30-frame synthetic subject-1 clip tracked three times (per-stage medians, the first frame
 left out; the mean 6-joint error of the first pass) and the optimizer alone on one frame (median of 30
@@ -71,32 +72,27 @@ def _worker(clip_dir: str, frames: int) -> dict:
             "best_cost": float(r.best_cost)}
 
 
-def _variants() -> list[tuple[str, str | None, str]]:
-    """(name, library to preload or None, TORCHHAND_MALLOC): glibc, glibc with the tensor cache (what the
-    commands run on without tcmalloc), then every installed candidate."""
-    from torchhand.allocator import installed
+def _variants() -> list[tuple[str, dict[str, str], str]]:
+    """(name, preload environment, TORCHHAND_MALLOC): glibc, glibc with the tensor cache, glibc tuned with
+    it (what the commands run on without tcmalloc), then every installed candidate."""
+    from torchhand.allocator import GLIBC_TUNING, installed
 
-    return [("glibc", None, "system"), ("glibc + tensor cache", None, "cache"),
-            *((stem, lib, "system") for stem, lib in installed())]
+    return [("glibc", {}, "system"), ("glibc + tensor cache", {}, "cache"),
+            ("glibc tuned + tensor cache", {"GLIBC_TUNABLES": GLIBC_TUNING}, "tuned"),
+            *((stem, {"LD_PRELOAD": lib}, "system") for stem, lib in installed())]
 
 
-def _paired(pairs: int) -> str:
-    """The optimizer on one frame, in this process, with the tensor cache and with c10's allocator in turn
-    (cache, default, cache, ...; each timed call after an untimed one on the same allocator): the median of
-    per-pair ratios, robust to the machine's minute-scale load changes that fresh processes see."""
+def _timed_optimizer():
+    """A function timing one call of the paper's compiled optimizer on the clip's first frame, (seconds,
+    best cost), after the first call (the compile)."""
     import time
 
     import torch
-    from tqdm import tqdm
 
     import bench_tracker as bt
 
     from torchhand import Optimizer
-    from torchhand.allocator import loaded_allocator, stop_tensor_cache, use_tensor_cache
 
-    if loaded_allocator() != "glibc":
-        raise SystemExit(f"bench_allocator --paired: this process runs on {loaded_allocator()}; the tensor cache "
-                         "is for glibc (unset LD_PRELOAD)")
     torch.set_num_threads(2)
     depths, _, poses, _ = bt._clip(2)
     cfg = _paper_compiled()
@@ -108,7 +104,34 @@ def _paired(pairs: int) -> str:
         r = opt(obs, init, torch.Generator().manual_seed(1))
         return time.perf_counter() - t0, float(r.best_cost)
 
-    timed()  # the compile
+    timed()
+    return timed
+
+
+def _table(title: str, names: list[str], rows: list[list[float]], costs: set) -> str:
+    """The paired table: per variant the median ms, the median of per-pair ratios to the last variant."""
+    med = [statistics.median(r[i] for r in rows) * 1e3 for i in range(len(names))]
+    lines = [title, "", "| allocation | ms per frame (median) | median paired ratio | same best cost |",
+             "|---|---|---|---|"]
+    for i, name in enumerate(names):
+        ratio = statistics.median(r[i] / r[-1] for r in rows)
+        lines.append(f"| {name} | {med[i]:.2f} | {ratio:.3f} | {'yes' if len(costs) == 1 else 'NO'} |")
+    return "\n".join(lines)
+
+
+def _paired(pairs: int) -> str:
+    """The optimizer on one frame, in this process, with the tensor cache and with c10's allocator in turn
+    (cache, default, cache, ...; each timed call after an untimed one on the same allocator): the median of
+    per-pair ratios, robust to the machine's minute-scale load changes that fresh processes see."""
+    import torch
+    from tqdm import tqdm
+
+    from torchhand.allocator import loaded_allocator, stop_tensor_cache, use_tensor_cache
+
+    if loaded_allocator() != "glibc":
+        raise SystemExit(f"bench_allocator --paired: this process runs on {loaded_allocator()}; the tensor cache "
+                         "is for glibc (unset LD_PRELOAD)")
+    timed = _timed_optimizer()
     load0 = os.getloadavg()[0]
     rows, costs = [], set()
     for _ in tqdm(range(pairs), desc="pairs"):
@@ -121,14 +144,65 @@ def _paired(pairs: int) -> str:
             costs.add(c)
         rows.append(out)
     stop_tensor_cache()
-    med = [statistics.median(r[i] for r in rows) * 1e3 for i in (0, 1)]
-    ratio = statistics.median(a / b for a, b in rows)
-    return (f"bench_allocator --paired: {os.cpu_count()} cores, torch {torch.__version__}, 2 threads, glibc, "
-            f"load average {load0:.1f}; the paper's compiled "
-            f"optimizer on one frame, {pairs} alternating pairs\n\n"
-            "| allocator | ms per frame (median) | median paired ratio | same best cost |\n|---|---|---|---|\n"
-            f"| tensor cache | {med[0]:.2f} | {ratio:.3f} | {'yes' if len(costs) == 1 else 'NO'} |\n"
-            f"| c10's default (posix_memalign) | {med[1]:.2f} | 1 | |")
+    return _table(f"bench_allocator --paired: {os.cpu_count()} cores, torch {torch.__version__}, 2 threads, glibc, "
+                  f"load average {load0:.1f}; the paper's compiled optimizer on one frame, {pairs} alternating pairs",
+                  ["tensor cache", "c10's default (posix_memalign)"], rows, costs)
+
+
+def _serve() -> None:
+    """A child of ``_paired_processes``: compiles, says so, then times one block of calls per line read."""
+    from torchhand.allocator import allocation, speed_up_allocation
+
+    speed_up_allocation()
+    timed = _timed_optimizer()
+    print(json.dumps({"allocator": allocation()}), flush=True)
+    for line in sys.stdin:
+        ts = [timed() for _ in range(int(line))]
+        print(json.dumps({"s": statistics.median(t for t, _ in ts), "cost": ts[-1][1]}), flush=True)
+
+
+def _paired_processes(blocks: int, calls: int = 3) -> str:
+    """glibc tuned against glibc as it is, both with the tensor cache: glibc reads its tunables only at
+    start, so the two are two processes, kept alive side by side and timed in turn, a block of ``calls``
+    optimizer calls each, the order swapped every block (only one runs at a time)."""
+    import torch
+    from tqdm import tqdm
+
+    from torchhand.allocator import GLIBC_TUNING
+
+    variants = [("glibc tuned + tensor cache", {"GLIBC_TUNABLES": GLIBC_TUNING}, "tuned"),
+                ("glibc + tensor cache", {}, "cache")]
+    procs = []
+    for name, preload, mode in variants:
+        env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "GLIBC_TUNABLES")}
+        env.update(preload, TORCHHAND_MALLOC=mode, TORCHHAND_MALLOC_REEXECUTED="1")
+        proc = subprocess.Popen([sys.executable, __file__, "--serve"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, text=True, env=env)
+        ran = json.loads(proc.stdout.readline())["allocator"]  # compiled: one process compiles at a time
+        if ran != name:
+            raise RuntimeError(f"asked for {name}, the child runs on {ran}")
+        procs.append(proc)
+
+    def block(proc):
+        proc.stdin.write(f"{calls}\n")
+        proc.stdin.flush()
+        return json.loads(proc.stdout.readline())
+
+    for proc in procs:
+        block(proc)
+    load0 = os.getloadavg()[0]
+    rows, costs = [], set()
+    for b in tqdm(range(blocks), desc="blocks"):
+        order = range(len(procs)) if b % 2 == 0 else reversed(range(len(procs)))
+        out = {i: block(procs[i]) for i in order}
+        rows.append([out[i]["s"] for i in range(len(procs))])
+        costs |= {o["cost"] for o in out.values()}
+    for proc in procs:
+        proc.stdin.close()
+        proc.wait()
+    return _table(f"bench_allocator --paired-processes: {os.cpu_count()} cores, torch {torch.__version__}, 2 "
+                  f"threads, load average {load0:.1f}; the paper's compiled optimizer on one frame, {blocks} "
+                  f"blocks of {calls} calls per process, alternating", [n for n, *_ in variants], rows, costs)
 
 
 def _rounds(rounds: int, frames: int) -> str:
@@ -142,12 +216,11 @@ def _rounds(rounds: int, frames: int) -> str:
     runs: dict[str, list[dict]] = {name: [] for name, *_ in variants}
     with tqdm(total=rounds * len(variants), desc="processes") as bar:
         for _ in range(rounds):
-            for name, lib, mode in variants:
-                env = {k: v for k, v in os.environ.items() if k != "LD_PRELOAD"}
+            for name, preload, mode in variants:
+                env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "GLIBC_TUNABLES")}
                 env["TORCHHAND_MALLOC_REEXECUTED"] = "1"  # the child runs on exactly this preload
                 env["TORCHHAND_MALLOC"] = mode
-                if lib:
-                    env["LD_PRELOAD"] = lib
+                env.update(preload)
                 cmd = [sys.executable, __file__, "--worker", str(clip_dir), "--frames", str(frames)]
                 res = subprocess.run(cmd, capture_output=True, text=True, env=env)
                 if res.returncode:
@@ -175,7 +248,7 @@ def _rounds(rounds: int, frames: int) -> str:
     L += ["", "per round, total ms: " + "; ".join(
         f"{name} " + " / ".join(f"{r['stages_ms']['total']:.1f}" for r in runs[name]) for name, *_ in variants),
           f"mean 6-joint error {ref['error_mm']:.2f} mm, optimizer best cost {ref['best_cost']:.4f}; the tensor "
-          f"cache held at most {max(r['cache_peak_mb'] for r in runs['glibc + tensor cache']):.1f} MB"]
+          f"cache held at most {max(r['cache_peak_mb'] for n in runs if 'cache' in n for r in runs[n]):.1f} MB"]
     return "\n".join(L)
 
 
@@ -186,12 +259,24 @@ def main(argv=None) -> int:
     p.add_argument("--markdown", default=None)
     p.add_argument("--paired", type=int, default=0, metavar="PAIRS",
                    help="instead: the tensor cache against c10's allocator in this process, PAIRS alternating calls")
+    p.add_argument("--paired-processes", type=int, default=0, metavar="BLOCKS",
+                   help="instead: glibc tuned against glibc, both with the tensor cache, two processes timed in "
+                        "turn, BLOCKS blocks")
     p.add_argument("--worker", default=None, help=argparse.SUPPRESS)  # the clip directory, in a child process
+    p.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # a --paired-processes child
     a = p.parse_args(argv)
     if a.worker:
         print(json.dumps(_worker(a.worker, a.frames)))
         return 0
-    text = _paired(a.paired) if a.paired else _rounds(a.rounds, a.frames)
+    if a.serve:
+        _serve()
+        return 0
+    if a.paired:
+        text = _paired(a.paired)
+    elif a.paired_processes:
+        text = _paired_processes(a.paired_processes)
+    else:
+        text = _rounds(a.rounds, a.frames)
     print(text)
     if a.markdown:
         Path(a.markdown).write_text(text + "\n")

@@ -4,6 +4,7 @@ result)."""
 from __future__ import annotations
 
 import os
+import platform
 import subprocess
 import sys
 
@@ -79,10 +80,12 @@ def test_reexecution_preloads_and_keeps_the_command(monkeypatch):
     assert env["LD_PRELOAD"] == "libfast.so.4:libother.so" and env[allocator._REEXECUTED] == "1"
 
 
-@pytest.mark.parametrize("case", ["re-executed already", "on tcmalloc already", "nothing installed"])
+@pytest.mark.parametrize("case", ["re-executed already", "on tcmalloc already", "nothing installed, system",
+                                  "nothing installed, cache", "malloc tunables of the user's"])
 def test_no_reexecution(monkeypatch, case):
     calls = _record_exec(monkeypatch)
     monkeypatch.delenv(allocator._REEXECUTED, raising=False)
+    monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
     monkeypatch.setattr(allocator, "loaded_allocator", lambda: "glibc")
     monkeypatch.setattr(allocator, "find_allocator", lambda: "libfast.so.4")
     if case == "re-executed already":
@@ -91,8 +94,29 @@ def test_no_reexecution(monkeypatch, case):
         monkeypatch.setattr(allocator, "loaded_allocator", lambda: "libtcmalloc_minimal")
     else:
         monkeypatch.setattr(allocator, "find_allocator", lambda: None)
+        monkeypatch.setenv(allocator.ENV, case.rpartition(" ")[2])
+        if case == "malloc tunables of the user's":
+            monkeypatch.delenv(allocator.ENV)
+            monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.tcache_count=16")
     allocator.reexec_with_allocator()
     assert calls == []
+
+
+@pytest.mark.parametrize("mode", ["", "tuned"])
+def test_without_tcmalloc_the_process_reexecutes_on_glibc_tuned(monkeypatch, mode):
+    """Nothing to preload (or TORCHHAND_MALLOC=tuned): glibc's tunables added to the user's own."""
+    calls = _record_exec(monkeypatch)
+    monkeypatch.delenv(allocator._REEXECUTED, raising=False)
+    monkeypatch.setenv(allocator.ENV, mode)
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.pthread.rseq=0")
+    monkeypatch.setattr(allocator, "loaded_allocator", lambda: "glibc")
+    monkeypatch.setattr(allocator.ctypes.util, "find_library", lambda name: None if mode == "" else "libfast.so.4")
+    with pytest.raises(_Exec):
+        allocator.reexec_with_allocator()
+    (path, argv, env), = calls
+    assert env["GLIBC_TUNABLES"] == "glibc.pthread.rseq=0:" + allocator.GLIBC_TUNING
+    assert "LD_PRELOAD" not in env or "libfast" not in env["LD_PRELOAD"]
+    assert env[allocator._REEXECUTED] == "1" and argv == [sys.executable, *sys.orig_argv[1:]]
 
 
 def test_only_tracking_commands_reexecute(monkeypatch):
@@ -144,6 +168,44 @@ def test_a_real_process_on_glibc_gets_the_tensor_cache():
             "x = torch.empty(1000); p = x.data_ptr(); del x; print(a, torch.empty(1000).data_ptr() == p)")
     assert _probe(code, **{allocator.ENV: "cache"}) == "glibc + tensor cache True"
     assert _probe(code, **{allocator.ENV: "system"}).startswith("glibc ")  # then: glibc, no reuse promised
+    assert _probe(code, **{allocator.ENV: "tuned"}) == "glibc tuned + tensor cache True"
+
+
+# A process's own malloc, through ctypes.  100 chunks of 1000 bytes freed in order come back in the
+# reverse order only if the thread cache held all of them (glibc keeps 7 per size and merges the rest with
+# their freed neighbours, which then come back in the forward order; 1000 bytes is under the thread
+# cache's largest size).  Counted as the successive pairs of the second round that are successive in the
+# reverse order (99 at most), so that a chunk the interpreter takes in between costs a pair, not the test.  A 2 MB block freed and allocated again is still mapped (bit 2 of the chunk's size
+# word, IS_MMAPPED) only if the mmap threshold stayed fixed: glibc's moving one rises past 2 MB on the free.
+_MALLOC_PROBE = """
+import ctypes
+from torchhand.allocator import reexec_with_allocator, allocation
+reexec_with_allocator()
+libc = ctypes.CDLL(None)
+libc.malloc.restype = ctypes.c_void_p
+libc.malloc.argtypes = [ctypes.c_size_t]
+libc.free.argtypes = [ctypes.c_void_p]
+ps = [libc.malloc(1000) for _ in range(100)]
+for p in ps:
+    libc.free(p)
+pos = {p: i for i, p in enumerate(ps[::-1])}
+qs = [libc.malloc(1000) for _ in range(100)]
+lifo = sum(pos.get(b, -1) == pos.get(a, -9) + 1 for a, b in zip(qs, qs[1:])) > 80
+libc.free(libc.malloc(2 << 20))
+big = libc.malloc(2 << 20)
+mapped = bool(ctypes.c_size_t.from_address(big - 8).value & 2)
+print(allocation(), lifo, mapped)
+"""
+
+
+def test_glibc_tuned_holds_more_small_chunks_and_a_fixed_mmap_threshold():
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("glibc's tunables")
+    assert _probe(_MALLOC_PROBE, **{allocator.ENV: "system"}) == "glibc False False"
+    assert _probe(_MALLOC_PROBE, **{allocator.ENV: "tuned"}) == "glibc tuned True True"
+    printed = subprocess.run([sys.executable, "-m", "torchhand.allocator", "--tunables"], capture_output=True,
+                             text=True, check=True).stdout.strip()  # for GLIBC_TUNABLES=$(...) python script.py
+    assert _probe(_MALLOC_PROBE, GLIBC_TUNABLES=printed, **{allocator.ENV: "system"}) == "glibc tuned True True"
 
 
 # torchhand's tensor cache -----------------------------------------------------------------------------------

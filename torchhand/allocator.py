@@ -1,38 +1,50 @@
 """Faster allocation for tracking processes: gperftools' tcmalloc (or jemalloc), preloaded by re-executing,
-or, on glibc's malloc, torchhand's tensor cache.
+or, on glibc's malloc, glibc tuned by re-executing and torchhand's tensor cache.
 
 Why: the compiled optimizer's C++ wrapper allocates every intermediate buffer of its scan body anew in
-every iteration (~100 small buffers per ICP step, ~20,000 per frame; inductor's memory planner, which
-would pool them, does not compile with the scan's subgraphs in torch 2.13), and PyTorch allocates CPU
-tensors with ``posix_memalign``, which in glibc skips the thread cache and takes the slow path each
-time.  Measured on this project's 2-core machine with the poses bitwise the same (benchmarks/README.md,
-``benchmarks/bench_allocator.py``: the paper's compiled tracker, three alternating rounds of fresh
-processes, glibc 20.8 FPS):
+every iteration (~50 small buffers and ~90 more tensor handles per ICP step, ~13,000 buffers per frame;
+inductor's memory planner, which would pool them, does not compile with the scan's subgraphs in torch
+2.13), and PyTorch allocates CPU tensors with ``posix_memalign``, which in glibc skips the thread cache
+and takes the slow path each time.  Measured on this project's 2-core machine with the poses bitwise the
+same (benchmarks/README.md, ``benchmarks/bench_allocator.py``: the paper's compiled tracker, three
+alternating rounds of fresh processes, glibc 22.1 FPS in session 14):
 
-- tcmalloc serves them from its per-thread cache: 24.3 FPS.  A process cannot swap its malloc once it
+- tcmalloc serves them from its per-thread cache: 25.0 FPS.  A process cannot swap its malloc once it
   runs, so the command line re-executes itself once with ``LD_PRELOAD`` (as Intel's ``ipexrun`` launcher
   does); library users can start Python the same way::
 
       LD_PRELOAD=$(python -m torchhand.allocator) python my_tracking_script.py
 
   On Debian/Ubuntu, ``apt install libtcmalloc-minimal4`` provides tcmalloc; it is not on PyPI.
-- Without it, nothing to install: the tensor cache (``use_tensor_cache``; ``native/tensor_cache.cpp``,
-  compiled once in about a second by the C++ compiler torch.compile needs anyway) replaces PyTorch's CPU
-  allocator in the running process by one that keeps freed blocks by size and hands them out again:
-  22.8 FPS (the optimizer 0.90x its time on c10's allocator, paired in one process).  The commands
-  install it when they run on glibc; from the API::
+- Without it, nothing to install, two measures on glibc's malloc:
 
-      import torchhand as th
-      th.use_tensor_cache()
+  - the tensor cache (``use_tensor_cache``; ``native/tensor_cache.cpp``, compiled once in about a second
+    by the C++ compiler torch.compile needs anyway) replaces PyTorch's CPU allocator in the running
+    process by one that keeps freed blocks by size and hands them out again: 23.6 FPS (the optimizer
+    0.90x its time on c10's allocator, paired in one process).  From the API::
 
-``TORCHHAND_MALLOC``: unset = the first of ``CANDIDATES`` the dynamic loader finds, else glibc with the
-tensor cache; ``cache`` = glibc with the tensor cache (no preload); ``system`` = glibc, nothing changed;
-a path = preload that library.
+        import torchhand as th
+        th.use_tensor_cache()
+
+  - glibc tuned (``GLIBC_TUNING``): a larger per-thread cache of small chunks, for the ~140 tensor objects
+    (TensorImpl, StorageImpl, handles) the wrapper creates and frees per ICP step, which the cache does
+    not see: 24.2 FPS (the optimizer a further 0.96x, two processes timed in turn).  glibc reads its
+    tunables at start only, so this too needs the re-execution, or for library users the command line
+    that starts Python::
+
+        GLIBC_TUNABLES=$(python -m torchhand.allocator --tunables) python my_tracking_script.py
+
+  The commands do both when they run on glibc.
+
+``TORCHHAND_MALLOC``: unset = the first of ``CANDIDATES`` the dynamic loader finds, else glibc tuned with
+the tensor cache; ``tuned`` = that, even where tcmalloc is installed; ``cache`` = glibc as it is with the
+tensor cache (no re-execution); ``system`` = glibc, nothing changed; a path = preload that library.
 """
 from __future__ import annotations
 
 import ctypes.util
 import os
+import platform
 import sys
 from pathlib import Path
 
@@ -43,13 +55,25 @@ _REEXECUTED = "TORCHHAND_MALLOC_REEXECUTED"  # set in the re-executed process: n
 CANDIDATES = (("tcmalloc_minimal", "libtcmalloc_minimal"), ("tcmalloc", "libtcmalloc"),
               ("jemalloc", "libjemalloc"))
 _OFF = ("system", "glibc", "off", "none", "0")
-_CACHE = "cache"  # TORCHHAND_MALLOC=cache: no preload, the tensor cache
+_CACHE = "cache"  # TORCHHAND_MALLOC=cache: no re-execution, the tensor cache
+_TUNED = "tuned"  # TORCHHAND_MALLOC=tuned: glibc tuned and the tensor cache, even where tcmalloc is installed
+# glibc's tunables for the commands' re-execution on glibc (they are read once, at start):
+# - tcache_count: glibc keeps at most 7 freed chunks per size in a thread's cache; the compiled wrapper frees
+#   ~140 tensor objects per ICP step, and the rest go through _int_malloc/_int_free (3% of the optimizer's
+#   samples with the tensor cache, 0.7% with 256, as with 2000; 64: 2.2%);
+# - mmap_threshold, fixed, which also turns off glibc's moving threshold: after a large block is freed that
+#   threshold rises (up to 32 MB) and later large blocks come from the heap, where 256 cached small chunks
+#   per size keep it from shrinking: an eager 128-particle PSO frame grew a process by 2.3 GB with
+#   tcache_count alone, by 56 MB with both (57 MB untuned).  1 MB rather than glibc's starting 128 KB:
+#   with 128 KB (17 MB) every larger block is mapped and unmapped each time (that threshold alone: the
+#   optimizer 1.03x in one paired run).
+GLIBC_TUNING = "glibc.malloc.tcache_count=256:glibc.malloc.mmap_threshold=1048576"
 
 
 def find_allocator() -> str | None:
     """The library to preload: a file name the dynamic loader resolves, a path, or None for glibc's."""
     choice = os.environ.get(ENV, "").strip()
-    if choice.lower() in (*_OFF, _CACHE):
+    if choice.lower() in (*_OFF, _CACHE, _TUNED):
         return None
     if choice:
         if not Path(choice).is_file():
@@ -87,18 +111,40 @@ def loaded_allocator() -> str:
     return mapped_allocator(maps) or "glibc"
 
 
-def reexec_with_allocator() -> None:
-    """Re-execute this process (same interpreter, options and arguments) with the allocator preloaded,
-    unless it already runs on one, was re-executed already, or none is found (then it returns and the
-    caller goes on with glibc's malloc).  Call it first thing in a command's ``main``."""
+def glibc_tuned() -> bool:
+    """Whether this process started with ``GLIBC_TUNING`` in its ``GLIBC_TUNABLES``."""
+    given = os.environ.get("GLIBC_TUNABLES", "").split(":")
+    return all(t in given for t in GLIBC_TUNING.split(":"))
+
+
+def _reexec_env() -> dict[str, str] | None:
+    """The environment to re-execute with, or None to go on as is: the allocator preloaded when one is
+    found, else (on glibc, unless ``TORCHHAND_MALLOC`` is ``system`` or ``cache``, or ``GLIBC_TUNABLES``
+    sets a malloc tunable of its own) glibc tuned."""
     if not sys.platform.startswith("linux") or os.environ.get(_REEXECUTED) or loaded_allocator() != "glibc":
-        return
-    lib = find_allocator()
-    if lib is None:
-        return
+        return None
     env = dict(os.environ)
     env[_REEXECUTED] = "1"
-    env["LD_PRELOAD"] = ":".join(p for p in (lib, env.get("LD_PRELOAD", "")) if p)
+    lib = find_allocator()
+    if lib is not None:
+        env["LD_PRELOAD"] = ":".join(p for p in (lib, env.get("LD_PRELOAD", "")) if p)
+        return env
+    mode = os.environ.get(ENV, "").strip().lower()
+    tunables = env.get("GLIBC_TUNABLES", "")
+    if mode not in ("", _TUNED) or "glibc.malloc." in tunables or platform.libc_ver()[0] != "glibc":
+        return None
+    env["GLIBC_TUNABLES"] = ":".join(p for p in (tunables, GLIBC_TUNING) if p)
+    return env
+
+
+def reexec_with_allocator() -> None:
+    """Re-execute this process (same interpreter, options and arguments) with the allocator preloaded, or
+    on glibc tuned (``_reexec_env``), unless it already runs on a preloaded allocator or was re-executed
+    already (then it returns and the caller goes on as it is).  Call it first thing in a command's
+    ``main``."""
+    env = _reexec_env()
+    if env is None:
+        return
     sys.stdout.flush()
     sys.stderr.flush()
     os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
@@ -212,15 +258,19 @@ def tensor_cache_stats() -> dict[str, int]:
 
 
 def allocation() -> str:
-    """What this process allocates with: e.g. ``libtcmalloc_minimal``, ``glibc + tensor cache``, ``glibc``."""
-    return loaded_allocator() + (" + tensor cache" if tensor_cache_active() else "")
+    """What this process allocates with: e.g. ``libtcmalloc_minimal``, ``glibc tuned + tensor cache``,
+    ``glibc + tensor cache``, ``glibc``."""
+    name = loaded_allocator()
+    if name == "glibc" and glibc_tuned():
+        name = "glibc tuned"
+    return name + (" + tensor cache" if tensor_cache_active() else "")
 
 
 def speed_up_allocation() -> str:
-    """For a command's ``main``, first thing: re-execute on tcmalloc or jemalloc when one is installed
-    (``reexec_with_allocator``, which then does not return); a process left on glibc gets the tensor cache
-    unless ``TORCHHAND_MALLOC=system`` (a failed build is reported on stderr, and the process goes on
-    without it).  Returns ``allocation()``."""
+    """For a command's ``main``, first thing: re-execute on tcmalloc or jemalloc when one is installed, else
+    on glibc tuned (``reexec_with_allocator``, which then does not return); a process on glibc gets the
+    tensor cache unless ``TORCHHAND_MALLOC=system`` (a failed build is reported on stderr, and the process
+    goes on without it).  Returns ``allocation()``."""
     reexec_with_allocator()
     if loaded_allocator() == "glibc" and os.environ.get(ENV, "").strip().lower() not in _OFF:
         try:
@@ -230,7 +280,10 @@ def speed_up_allocation() -> str:
     return allocation()
 
 
-if __name__ == "__main__":  # prints the library for LD_PRELOAD=$(python -m torchhand.allocator)
+if __name__ == "__main__":  # LD_PRELOAD=$(python -m torchhand.allocator), GLIBC_TUNABLES=$(... --tunables)
+    if sys.argv[1:] == ["--tunables"]:
+        print(GLIBC_TUNING)
+        sys.exit(0)
     lib = find_allocator()
     if lib is None:
         print("torchhand.allocator: no tcmalloc or jemalloc found (apt install libtcmalloc-minimal4)", file=sys.stderr)
