@@ -26,8 +26,8 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tracker.py
 
-# Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (~6% more frames per
-# second than glibc with torchhand's tensor cache, ~15% more than plain glibc: README, Speed).
+# Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (~3% more frames per
+# second than glibc tuned with torchhand's tensor cache, ~13% more than plain glibc: README, Speed).
 # Debian/Ubuntu; root, or sudo.
 malloc:
 	$(if $(filter 0,$(shell id -u)),,sudo) apt-get install -y libtcmalloc-minimal4
