@@ -175,8 +175,10 @@ def test_a_real_process_on_glibc_gets_the_tensor_cache():
 # reverse order only if the thread cache held all of them (glibc keeps 7 per size and merges the rest with
 # their freed neighbours, which then come back in the forward order; 1000 bytes is under the thread
 # cache's largest size).  Counted as the successive pairs of the second round that are successive in the
-# reverse order (99 at most), so that a chunk the interpreter takes in between costs a pair, not the test.  A 2 MB block freed and allocated again is still mapped (bit 2 of the chunk's size
-# word, IS_MMAPPED) only if the mmap threshold stayed fixed: glibc's moving one rises past 2 MB on the free.
+# reverse order (99 at most: 99 tuned, 6 untuned here), so that a chunk the interpreter takes in between
+# costs a pair, not the test.  A 2 MB block freed and allocated again is still mapped (bit 2 of the
+# chunk's size word, IS_MMAPPED) only if the mmap threshold stayed fixed: glibc's moving one rises past
+# 2 MB on the free.
 _MALLOC_PROBE = """
 import ctypes
 from torchhand.allocator import reexec_with_allocator, allocation
