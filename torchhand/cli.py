@@ -346,8 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Commands that track: run as a program (not called with argv), they re-execute once on tcmalloc when it
-# is installed, else install the tensor cache (torchhand/allocator.py: the compiled optimizer ~10-15%
-# faster either way, the results unchanged).
+# is installed, else on glibc tuned, and install the tensor cache on glibc (torchhand/allocator.py: the
+# compiled optimizer ~13-15% faster either way, the results unchanged).
 _TRACKING_COMMANDS = ("demo", "track", "eval", "bench")
 
 
