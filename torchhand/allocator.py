@@ -67,6 +67,8 @@ _TUNED = "tuned"  # TORCHHAND_MALLOC=tuned: glibc tuned and the tensor cache, ev
 #   tcache_count alone, by 56 MB with both (57 MB untuned).  1 MB rather than glibc's starting 128 KB:
 #   with 128 KB (17 MB) every larger block is mapped and unmapped each time (that threshold alone: the
 #   optimizer 1.03x in one paired run).
+# They stay in the environment, so the process's children (inductor's compiler calls, a user's subprocesses)
+# start tuned too.
 GLIBC_TUNING = "glibc.malloc.tcache_count=256:glibc.malloc.mmap_threshold=1048576"
 
 
