@@ -35,18 +35,13 @@ def _paper_compiled():
 
 
 def _first_frame(depths, poses, cfg):
-    """(model, observation, initial particles) of the clip's first frame, as bench_tracker's _opt_ms starts."""
-    import torch
+    """(model, observation tensors, initial particles) of the clip's first frame, as bench_tracker's _opt_ms starts."""
+    import bench_tracker as bt
 
-    from torchhand import Camera, HandModel, init_particles, observe
     from torchhand.cost import ObservationTensors
-    from torchhand.tracker import wrist_cut_plane
 
-    model = HandModel(scale=1.1)
-    theta = poses[0].float()
-    obs = ObservationTensors.from_observation(observe(depths[0], Camera.msra(), generator=torch.Generator().manual_seed(0),
-                                                      cut=wrist_cut_plane(model, theta, 15)))
-    return model, obs, init_particles(model, theta, cfg.optim.num_particles, torch.Generator().manual_seed(0))
+    model, obs, init = bt._probe_frame(depths[0], poses[0].float(), cfg.optim.num_particles)
+    return model, ObservationTensors.from_observation(obs), init
 
 
 def _worker(clip_dir: str, frames: int) -> dict:
@@ -70,6 +65,14 @@ def _worker(clip_dir: str, frames: int) -> dict:
             "stages_ms": bt._stage_medians(stages),
             "error_mm": float(np.mean(errors[:frames])), "optimizer_ms": optimizer_ms,
             "best_cost": float(r.best_cost)}
+
+
+def _child_env(preload: dict[str, str], mode: str) -> dict[str, str]:
+    """A child's environment: this one without its preload and tunables, then the variant's, and never a
+    re-execution (the child runs on exactly this allocation)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "GLIBC_TUNABLES")}
+    env.update(preload, TORCHHAND_MALLOC=mode, TORCHHAND_MALLOC_REEXECUTED="1")
+    return env
 
 
 def _variants() -> list[tuple[str, dict[str, str], str]]:
@@ -168,16 +171,12 @@ def _paired_processes(blocks: int, calls: int = 3) -> str:
     import torch
     from tqdm import tqdm
 
-    from torchhand.allocator import GLIBC_TUNING
-
-    variants = [("glibc tuned + tensor cache", {"GLIBC_TUNABLES": GLIBC_TUNING}, "tuned"),
-                ("glibc + tensor cache", {}, "cache")]
+    by_name = {v[0]: v for v in _variants()}
+    variants = [by_name["glibc tuned + tensor cache"], by_name["glibc + tensor cache"]]
     procs = []
     for name, preload, mode in variants:
-        env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "GLIBC_TUNABLES")}
-        env.update(preload, TORCHHAND_MALLOC=mode, TORCHHAND_MALLOC_REEXECUTED="1")
         proc = subprocess.Popen([sys.executable, __file__, "--serve"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, text=True, env=env)
+                                stdout=subprocess.PIPE, text=True, env=_child_env(preload, mode))
         ran = json.loads(proc.stdout.readline())["allocator"]  # compiled: one process compiles at a time
         if ran != name:
             raise RuntimeError(f"asked for {name}, the child runs on {ran}")
@@ -217,12 +216,8 @@ def _rounds(rounds: int, frames: int) -> str:
     with tqdm(total=rounds * len(variants), desc="processes") as bar:
         for _ in range(rounds):
             for name, preload, mode in variants:
-                env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "GLIBC_TUNABLES")}
-                env["TORCHHAND_MALLOC_REEXECUTED"] = "1"  # the child runs on exactly this preload
-                env["TORCHHAND_MALLOC"] = mode
-                env.update(preload)
                 cmd = [sys.executable, __file__, "--worker", str(clip_dir), "--frames", str(frames)]
-                res = subprocess.run(cmd, capture_output=True, text=True, env=env)
+                res = subprocess.run(cmd, capture_output=True, text=True, env=_child_env(preload, mode))
                 if res.returncode:
                     raise RuntimeError(f"{name} worker failed:\n{res.stderr[-2000:]}")
                 r = json.loads(res.stdout.strip().splitlines()[-1])

@@ -50,19 +50,26 @@ def _clip(frames: int, directory=None):
     return [sub.depth(i) for i in range(len(sub))], sub.joints, poses, d
 
 
-def _rendered_frame(index: int = 0, particles: int = 32):
-    """The optimizer probes' frame: subject 1's pose ``index`` rendered without the clip's sensor noise, seed 0.
-    Returns (model, the Observation with the true pose's wrist cut, particles (N, 26) around the true pose)."""
+def _probe_frame(depth, theta, particles: int = 32):
+    """An optimizer probe's inputs at the true pose ``theta`` (26,): (model, the Observation of ``depth``
+    with the true pose's wrist cut, seed 0, particles (N, 26) around the true pose, seed 0)."""
     from torchhand import Camera, HandModel, init_particles, observe
-    from torchhand.synth import render_frame
-    from torchhand.synth.motion import subject1_motion
     from torchhand.tracker import wrist_cut_plane
 
     model = HandModel(scale=1.1)
-    theta = torch.as_tensor(subject1_motion())[index].float()
-    obs = observe(render_frame(theta, scale=1.1, seed=0), Camera.msra(), generator=torch.Generator().manual_seed(0),
+    obs = observe(depth, Camera.msra(), generator=torch.Generator().manual_seed(0),
                   cut=wrist_cut_plane(model, theta, 15))
     return model, obs, init_particles(model, theta, particles, torch.Generator().manual_seed(0))
+
+
+def _rendered_frame(index: int = 0, particles: int = 32):
+    """The optimizer probes' frame: subject 1's pose ``index`` rendered without the clip's sensor noise, seed 0
+    (``_probe_frame``'s model, Observation and particles)."""
+    from torchhand.synth import render_frame
+    from torchhand.synth.motion import subject1_motion
+
+    theta = torch.as_tensor(subject1_motion())[index].float()
+    return _probe_frame(render_frame(theta, scale=1.1, seed=0), theta, particles)
 
 
 def _track(cfg, depths, joints, poses, cycles: int = 1, rss: bool = False):

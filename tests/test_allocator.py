@@ -85,6 +85,7 @@ def test_reexecution_preloads_and_keeps_the_command(monkeypatch):
 def test_no_reexecution(monkeypatch, case):
     calls = _record_exec(monkeypatch)
     monkeypatch.delenv(allocator._REEXECUTED, raising=False)
+    monkeypatch.delenv(allocator.ENV, raising=False)
     monkeypatch.delenv("GLIBC_TUNABLES", raising=False)
     monkeypatch.setattr(allocator, "loaded_allocator", lambda: "glibc")
     monkeypatch.setattr(allocator, "find_allocator", lambda: "libfast.so.4")
@@ -94,10 +95,10 @@ def test_no_reexecution(monkeypatch, case):
         monkeypatch.setattr(allocator, "loaded_allocator", lambda: "libtcmalloc_minimal")
     else:
         monkeypatch.setattr(allocator, "find_allocator", lambda: None)
-        monkeypatch.setenv(allocator.ENV, case.rpartition(" ")[2])
         if case == "malloc tunables of the user's":
-            monkeypatch.delenv(allocator.ENV)
             monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.tcache_count=16")
+        else:
+            monkeypatch.setenv(allocator.ENV, case.removeprefix("nothing installed, "))
     allocator.reexec_with_allocator()
     assert calls == []
 
