@@ -157,8 +157,8 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     A = _mm(Rg[:, :, None], _mm(k.base_R, R_abd))  # (3, 3, 5, N)
     t = theta_t[:3, None, :]
     T = t + _mv(Rg[:, :, None], k.base_t)  # (3, 5, N)
-    A = torch.cat([A, Rg[:, :, None]], 2)  # part 5: the palm
-    T = torch.cat([T, t], 1)
+    # part 5: the palm; the translation as a fourth column, so that a point is one 4-term sum (below)
+    A = torch.cat([torch.cat([A, Rg[:, :, None]], 2), torch.cat([T, t], 1)[:, None]], 1)  # (3, 4, 6, N)
     flex = q[:, 1]
     phi = torch.stack([flex, flex + q[:, 2], flex + q[:, 2] + q[:, 3]])  # (3, 5, N)
     # cos and sin go into one small buffer before the per-point gather: gathered directly, the compiled
@@ -166,7 +166,11 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     trig = torch.cat([torch.cat([phi.cos(), phi.sin()]), phi.new_zeros(6, 1, n)], 1)  # (6, 6, N)
     cp, sp = trig[:3, k.part], trig[3:, k.part]  # (3 links, 69, N)
     w = k.C + (cp[:, None] * k.P + sp[:, None] * k.Q).sum(0)  # (3, 69, N), finger frame
-    out = T[:, k.part] + _mv(A[:, :, k.part], w)  # (3, 69, N)
+    w = torch.cat([w, torch.ones_like(w[:1])])  # (4, 69, N): homogeneous
+    # the same value as T[part] + A[part] w (the sum's last term is T * 1), but its forward-mode tangent is
+    # now one sum too: compiled, the point term gathers the tangent of the chosen centre from one buffer
+    # instead of adding T's tangent, gathered through the point's part, to the rest's
+    out = _mv(A[:, :, k.part], w)  # (3, 69, N)
     return out[:, :NUM_SPHERES], out[:, NUM_SPHERES:]
 
 
