@@ -86,7 +86,10 @@ def point_residuals_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: to
     s, n = idx.shape
     sel = torch.gather(centers_t, 1, idx[None].expand(3, s, n))  # (3, S, N)
     d2 = ((points_t[:, :, None] - sel) ** 2).sum(0)
-    return (d2.clamp_min(1e-12).sqrt() - radii[idx]).abs()
+    # the radii by gather, not indexing: an index may be negative (Python's wrap-around), which the compiled
+    # lookup then tests for per element, a gather's may not
+    rad = torch.gather(radii[:, None].expand(-1, n), 0, idx)
+    return (d2.clamp_min(1e-12).sqrt() - rad).abs()
 
 
 def point_residuals(points: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
@@ -113,12 +116,13 @@ def silhouette_residuals_t(centers_t: torch.Tensor, depth: torch.Tensor, dist_mm
     u0f, v0f = uc.floor().clamp(max=w - 2), vc.floor().clamp(max=h - 2)
     au, av = uc - u0f, vc - v0f
     # integer clamps keep every lookup inside the maps even for a NaN centre (the compiled optimizer
-    # runs without per-lookup bounds checks)
-    i0 = (v0f * w + u0f).long().clamp(0, (h - 2) * w + w - 2)
+    # runs without per-lookup bounds checks); int32, as a frame's pixel count always fits, because int64
+    # index arithmetic takes two AVX2 registers per vector
+    i0 = (v0f * w + u0f).int().clamp(0, (h - 2) * w + w - 2)
     flat = dist_mm.reshape(-1)
     d00, d01, d10, d11 = flat[i0], flat[i0 + 1], flat[i0 + w], flat[i0 + w + 1]
     dist = (1 - av) * ((1 - au) * d00 + au * d01) + av * ((1 - au) * d10 + au * d11)
-    near = (vc.round() * w + uc.round()).long().clamp(0, h * w - 1)
+    near = (vc.round() * w + uc.round()).int().clamp(0, h * w - 1)
     obs_z = depth.reshape(-1)[near]
     inside = (obs_z > 0) & (beyond < 1e-3)
     return torch.where(inside, torch.relu(obs_z - centers_t[2]), dist + beyond)
