@@ -7,7 +7,7 @@ from torchhand.cost import Cost, ObservationTensors
 from torchhand.eval.metrics import joint_error
 from torchhand.eval.perturb import perturb_to_level
 from torchhand.optim.icp import gauss_newton_step
-from torchhand.optim.icp_pso import OptimConfig, Optimizer
+from torchhand.optim.icp_pso import OptimConfig, Optimizer, _make_frame
 from torchhand.optim.kmeans import cluster_best, kmeans_particles
 from torchhand.optim.particles import init_particles
 from torchhand.optim.pso import constriction
@@ -80,6 +80,28 @@ def test_gauss_newton_step_is_capped_and_clamped(model, frames):
     assert step[0, 0] == pytest.approx(10.0)  # capped move toward the truth
     assert x2[0, 0] < x[0, 0]
     assert torch.allclose(e, cost(x).total, rtol=1e-4)
+
+
+@pytest.mark.parametrize("subset", [1, 3])
+def test_parameter_draws_are_int32_and_unchanged(model, frames, subset):
+    """The ICP parameters come as int32 (cheaper to compare in the compiled step) with the values the
+    int64 draws had, and a step takes the same values from either dtype, bitwise."""
+    opt = Optimizer(model, OptimConfig(generations=2, particles=8, subset_size=subset))
+    params, r1, _ = opt.draw_randoms(8, torch.Generator().manual_seed(3))
+    g = torch.Generator().manual_seed(3)
+    if subset == 1:
+        want = torch.randint(26, (2, 10, 8), generator=g)
+    else:
+        want = torch.rand(2, 10, 8, 26, generator=g).argsort(-1)[..., :subset]
+    assert params.dtype == torch.int32 and torch.equal(params.long(), want)
+    assert torch.equal(r1, torch.rand(2, 8, 26, generator=g))  # the stream after the parameters is unchanged
+    theta, obs = frames[0]
+    args = opt._frame_inputs(obs, init_particles(model, theta, 8, torch.Generator().manual_seed(0)),
+                             torch.Generator().manual_seed(3))
+    frame = _make_frame(model.scale, opt.config, "python")  # the eager frame function Optimizer.__call__ runs
+    a = frame(*args)
+    b = frame(*args[:4], args[4].long(), *args[5:])
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
 
 
 @pytest.mark.parametrize("method,extra", [("icp-pso-k4", {}), ("icp", {}), ("pso", {}),

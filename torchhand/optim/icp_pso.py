@@ -361,7 +361,7 @@ class Optimizer:
         return terms.T.contiguous(), joints_t.permute(2, 1, 0).contiguous()
 
     def draw_randoms(self, n: int, generator: torch.Generator, dtype=torch.float32):
-        """All random numbers of one frame: ICP parameter choices (G, m, N[, s]) and PSO r1, r2 (G, N, 26)."""
+        """All random numbers of one frame: ICP parameter choices (G, m, N[, s]) int32 and PSO r1, r2 (G, N, 26)."""
         cfg = self.config
         G, m = cfg.generations, max(cfg.steps, 1)
         if cfg.subset_size == 1:
@@ -369,6 +369,10 @@ class Optimizer:
         else:
             keys = torch.rand(G, m, n, NUM_DOF, generator=generator)
             params = keys.argsort(-1)[..., : cfg.subset_size]
+        # int32, the same draws: the compiled step compares them with every parameter's index wherever the
+        # one-hot tangent is read, and on AVX2 an int64 comparison is two registers and a repacking (0.92x
+        # the optimizer's time with int32 in a paired run, benchmarks/README.md)
+        params = params.to(torch.int32)
         r1 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
         r2 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
         return params, r1, r2
