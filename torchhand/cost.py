@@ -116,8 +116,8 @@ def silhouette_residuals_t(centers_t: torch.Tensor, depth: torch.Tensor, dist_mm
     u0f, v0f = uc.floor().clamp(max=w - 2), vc.floor().clamp(max=h - 2)
     au, av = uc - u0f, vc - v0f
     # integer clamps keep every lookup inside the maps even for a NaN centre (the compiled optimizer
-    # runs without per-lookup bounds checks); int32, as a frame's pixel count always fits, because int64
-    # index arithmetic takes two AVX2 registers per vector
+    # runs without per-lookup bounds checks); int32 (a frame's pixel count fits) because a vector of int64
+    # indices takes two AVX2 registers
     i0 = (v0f * w + u0f).int().clamp(0, (h - 2) * w + w - 2)
     flat = dist_mm.reshape(-1)
     d00, d01, d10, d11 = flat[i0], flat[i0 + 1], flat[i0 + w], flat[i0 + w + 1]

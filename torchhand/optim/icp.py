@@ -30,7 +30,8 @@ def gauss_newton_step_t(residual_fn: Callable, theta_t: torch.Tensor, param: tor
     Returns (theta_t' (D, N), energy (N,) at the input theta).
     """
     d = theta_t.shape[0]
-    tangent = (torch.arange(d, device=param.device, dtype=param.dtype)[:, None] == param[None]).to(theta_t.dtype)  # (D, N)
+    dof = torch.arange(d, device=param.device, dtype=param.dtype)  # param's dtype: an int32 compare compiles cheaper
+    tangent = (dof[:, None] == param[None]).to(theta_t.dtype)  # (D, N)
     r, jr = torch.func.jvp(residual_fn, (theta_t,), (tangent,))
     r, jr = _pairs(r), _pairs(jr)
     g = sum((a * b).sum(0) for a, b in zip(r, jr))
@@ -96,7 +97,8 @@ def gauss_newton_subset_step_t(residual_fn: Callable, nearest_fn: Callable, thet
     rep = theta_t[:, None, :].expand(d, s, n).reshape(d, s * n)
     idx_rep = idx[:, None, :].expand(idx.shape[0], s, n).reshape(idx.shape[0], s * n)
     pt = params.T  # (s, N)
-    tangent = (torch.arange(d, device=params.device, dtype=params.dtype)[:, None, None] == pt[None]).to(theta_t.dtype)  # (D, s, N)
+    dof = torch.arange(d, device=params.device, dtype=params.dtype)
+    tangent = (dof[:, None, None] == pt[None]).to(theta_t.dtype)  # (D, s, N)
     r, jr = torch.func.jvp(lambda t: residual_fn(t, idx_rep), (rep,), (tangent.reshape(d, s * n),))
     r, jr = _pairs(r), _pairs(jr)
     r = [a.reshape(a.shape[0], s, n)[:, 0] for a in r]  # (R, N): every copy has the same residuals

@@ -370,8 +370,8 @@ class Optimizer:
             keys = torch.rand(G, m, n, NUM_DOF, generator=generator)
             params = keys.argsort(-1)[..., : cfg.subset_size]
         # int32, the same draws: the compiled step compares them with every parameter's index wherever the
-        # one-hot tangent is read, and on AVX2 an int64 comparison is two registers and a repacking (0.92x
-        # the optimizer's time with int32 in a paired run, benchmarks/README.md)
+        # one-hot tangent is read, and on AVX2 an int64 comparison is two registers and a repacking (paired
+        # runs in benchmarks/README.md, Session 15)
         params = params.to(torch.int32)
         r1 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
         r2 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
