@@ -93,3 +93,18 @@ def test_euler_matches_scipy():
 def test_bad_theta_shape(model):
     with pytest.raises(ValueError, match="shape"):
         model(torch.zeros(26))
+
+
+def test_fk_constants_computed_inside_jvp_are_not_cached():
+    """A first FK inside ``torch.func.jvp`` (as the particles-first Gauss-Newton step on ``Cost`` does)
+    must not leave the transform's wrappers in the model's constant cache: the model still deep-copies,
+    and the FK afterwards equals a fresh model's, bitwise."""
+    m = HandModel(scale=1.1)
+    theta = torch.zeros(3, 26)
+    theta[:, 2] = 400.0
+    theta[:, 6::4] = torch.tensor([0.1, -0.2, 0.3])[:, None]
+    _, tangent = torch.func.jvp(lambda t: m.joints(t), (theta,), (torch.ones_like(theta),))
+    assert torch.isfinite(tangent).all() and tangent.abs().max() > 0
+    copied = copy.deepcopy(m)  # failed with "Cannot access storage of TensorWrapper"
+    assert torch.equal(copied.joints(theta), HandModel(scale=1.1).joints(theta))
+    assert torch.equal(m.joints(theta), HandModel(scale=1.1).joints(theta))

@@ -139,6 +139,11 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     )
 
 
+def _functorch_wrapped(t: torch.Tensor) -> bool:
+    test = getattr(torch._C._functorch, "is_functorch_wrapped_tensor", None)
+    return bool(test is not None and test(t))
+
+
 def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     """Camera-frame FK, a pure function of tensors, particles last (the hot path's layout).
 
@@ -346,7 +351,12 @@ class HandModel(nn.Module):
         key = tuple((b.data_ptr(), b.dtype, b.device, b._version) for b in bufs)
         cache = self.__dict__.get("_fk_cache")
         if cache is None or cache[0] != key:
-            cache = (key, fast_fk_constants(self.link_constants(), self.sphere_link, self.sphere_offset))
+            consts = fast_fk_constants(self.link_constants(), self.sphere_link, self.sphere_offset)
+            if _functorch_wrapped(consts.P):
+                # computed inside torch.func.jvp (the particles-first Cost path): the transform wraps even
+                # these, and a cached wrapper outlives its transform (copy.deepcopy of the model then fails)
+                return consts
+            cache = (key, consts)
             self.__dict__["_fk_cache"] = cache
         return cache[1]
 
