@@ -7,7 +7,7 @@ from torchhand.cost import Cost, ObservationTensors
 from torchhand.eval.metrics import joint_error
 from torchhand.eval.perturb import perturb_to_level
 from torchhand.optim.icp import gauss_newton_step
-from torchhand.optim.icp_pso import OptimConfig, Optimizer, _make_frame
+from torchhand.optim.icp_pso import OptimConfig, Optimizer, _make_frame, _pack, _unpack
 from torchhand.optim.kmeans import cluster_best, kmeans_particles
 from torchhand.optim.particles import init_particles
 from torchhand.optim.pso import constriction
@@ -101,6 +101,26 @@ def test_parameter_draws_are_int32_and_unchanged(model, frames, subset):
     frame = _make_frame(model.scale, opt.config, "python")  # the eager frame function Optimizer.__call__ runs
     a = frame(*args)
     b = frame(*args[:4], args[4].long(), *args[5:])
+    assert all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+@pytest.mark.parametrize("refresh", [1, 5])
+def test_packed_frame_is_the_frame(model, frames, refresh):
+    """The scan bodies read the frame and the constants as views of a few packed buffers: every tensor
+    comes back with its dtype, shape and values, and the eager scan frame (which reads the views) gives the
+    python-loop frame's outputs (which reads the originals), bitwise."""
+    theta, obs = frames[0]
+    opt = Optimizer(model, OptimConfig(generations=2, particles=8, refresh_every=refresh))
+    args = opt._frame_inputs(obs, init_particles(model, theta, 8, torch.Generator().manual_seed(0)),
+                             torch.Generator().manual_seed(3))
+    fr, const = args[7], args[8]
+    packed = _pack(fr, const)
+    assert len(packed.flat) == 2  # float32 and int64
+    fr2, const2 = _unpack(packed)
+    for a, b in zip((*fr, *const[:6], *const.fk), (*fr2, *const2[:6], *const2.fk)):
+        assert a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b)
+    a = _make_frame(model.scale, opt.config, "python")(*args)
+    b = _make_frame(model.scale, opt.config, "scan")(*args)
     assert all(torch.equal(x, y) for x, y in zip(a, b))
 
 

@@ -127,6 +127,44 @@ class _Frame(NamedTuple):
                    obs.dist_mm.to(dtype).contiguous(), obs.intrinsics.to(dtype))
 
 
+class _Packed(NamedTuple):
+    """A frame and the constants as the scan bodies read them: the small tensors flattened into one buffer
+    per dtype, the two maps as they are.  The C++ wrapper re-wraps every tensor a scan body reads in every
+    iteration, for the loop's condition and again for its body: 48 tensor handles per ICP step unpacked, 20
+    packed (benchmarks/README.md, Session 16).  ``layout`` (static: Python ints) says where each small
+    tensor lies: (dtype slot, offset, shape)."""
+
+    flat: tuple
+    depth: torch.Tensor
+    dist_mm: torch.Tensor
+    layout: tuple
+
+
+def _small_tensors(fr: _Frame, const: _Constants) -> tuple:
+    return (fr.points_t, fr.intrinsics, *const[:6], *const.fk)
+
+
+def _pack(fr: _Frame, const: _Constants) -> _Packed:
+    """``_Frame`` and ``_Constants`` as a ``_Packed`` (one small copy per frame); ``_unpack`` inverts it."""
+    small = _small_tensors(fr, const)
+    dtypes = list(dict.fromkeys(t.dtype for t in small))
+    sizes, layout = [0] * len(dtypes), []
+    for t in small:
+        slot = dtypes.index(t.dtype)
+        layout.append((slot, sizes[slot], tuple(t.shape)))
+        sizes[slot] += t.numel()
+    flat = tuple(torch.cat([t.reshape(-1) for t in small if t.dtype == dt]) for dt in dtypes)
+    return _Packed(flat, fr.depth, fr.dist_mm, tuple(layout))
+
+
+def _unpack(p: _Packed) -> tuple:
+    """(frame, constants) as views of a ``_Packed``'s buffers: the same values, bitwise."""
+    views = [p.flat[slot][o:o + math.prod(shape)].view(shape) for slot, o, shape in p.layout]
+    fk = FKConstants(*views[-len(FKConstants._fields):])
+    pts, intr, lower, upper, max_step, sqrt_w, pairs, radii = views[:-len(FKConstants._fields)]
+    return _Frame(pts, p.depth, p.dist_mm, intr), _Constants(lower, upper, max_step, sqrt_w, pairs, radii, fk)
+
+
 def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None):
     """Residual terms (point (S, N), silhouette (48, N), collision (P, N)) and joints_t (3, 21, N) at t (26, N);
     idx (S, N): fixed correspondences (default: nearest spheres)."""
@@ -216,13 +254,14 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
             x, pbest_x, pbest_e = icp_step(x, pbest_x, pbest_e, params_g[si], fr, const, idx)
         return x, pbest_x, pbest_e
 
-    def steps_scan(x, pbest_x, pbest_e, params_g, fr, const):
+    def steps_scan(x, pbest_x, pbest_e, params_g, packed: _Packed):
         if m == 0:
             return x, pbest_x, pbest_e
         from torch._higher_order_ops import scan
 
         def steps_on(idx):  # a scan body: one ICP step, on fixed correspondences unless idx is None
             def body(carry, param):
+                fr, const = _unpack(packed)
                 out = icp_step(*carry, param, fr, const, idx)
                 return out, out[2].clone()
             return body
@@ -232,6 +271,7 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
             return x, pbest_x, pbest_e
 
         def group(carry, params_c):  # c steps on the correspondences of the first
+            fr, const = _unpack(packed)
             out, _ = scan(steps_on(nearest(carry[0], fr, const)), carry, params_c)
             return out, out[2].clone()
 
@@ -239,24 +279,27 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
         (x, pbest_x, pbest_e), _ = scan(group, (x, pbest_x, pbest_e), groups)
         return x, pbest_x, pbest_e
 
-    steps = steps_python if loop == "python" else steps_scan
-
-    def generation(x, v, pbest_x, pbest_e, params_g, r1_g, r2_g, fr, const):
-        x, pbest_x, pbest_e = steps(x, pbest_x, pbest_e, params_g, fr, const)
+    def generation(x, v, pbest_x, pbest_e, params_g, r1_g, r2_g, fr, const, packed=None):
+        if loop == "python":
+            x, pbest_x, pbest_e = steps_python(x, pbest_x, pbest_e, params_g, fr, const)
+        else:
+            x, pbest_x, pbest_e = steps_scan(x, pbest_x, pbest_e, params_g, packed)
         return finish(x, v, pbest_x, pbest_e, r1_g, r2_g, fr, const)
 
     def run(x, v, pbest_x, pbest_e, params, r1, r2, fr: _Frame, const: _Constants):
+        packed = _pack(fr, const) if loop != "python" else None
         if loop == "scan":
             from torch._higher_order_ops import scan
 
             def body(carry, xs):
-                x, v, pbest_x, pbest_e, bc, bp = generation(*carry, *xs, fr, const)
+                x, v, pbest_x, pbest_e, bc, bp = generation(*carry, *xs, *_unpack(packed), packed)
                 return (x, v, pbest_x, pbest_e), (bc, bp)
             (x, v, pbest_x, pbest_e), (costs, poses) = scan(body, (x, v, pbest_x, pbest_e), (params, r1, r2))
             return x, costs, poses
         costs, poses = [], []
         for gi in range(params.shape[0]):
-            x, v, pbest_x, pbest_e, bc, bp = generation(x, v, pbest_x, pbest_e, params[gi], r1[gi], r2[gi], fr, const)
+            x, v, pbest_x, pbest_e, bc, bp = generation(x, v, pbest_x, pbest_e, params[gi], r1[gi], r2[gi], fr, const,
+                                                        packed)
             costs.append(bc)
             poses.append(bp)
         return x, torch.stack(costs), torch.stack(poses)
