@@ -88,8 +88,8 @@ class FKConstants(NamedTuple):
     base_R (3, 3, 5, 1), base_t (3, 5, 1): finger base frames, matrix indices leading;
     abd_K, abd_K2 (3, 3, 5, 1): cross-product matrix of each abduction axis and its square;
     part (69,) long: the part carrying each point;
-    P, Q (3 links, 3, 69, 1), C (3, 69, 1): in the abducted finger frame a point is
-    C + sum_i cos(phi_i) P_i + sin(phi_i) Q_i, phi = (flex, flex + pip, flex + pip + dip) (flexion, pip and
+    P, Q (3 links, 4, 69, 1), C (4, 69, 1), homogeneous (the fourth coordinate's row is 0 in P and Q, 1 in C):
+    in the abducted finger frame a point is C + sum_i cos(phi_i) P_i + sin(phi_i) Q_i, phi = (flex, flex + pip, flex + pip + dip) (flexion, pip and
     dip turn about one axis), P_i = v_i - e (e . v_i), Q_i = e x v_i, C = sum_i e (e . v_i) by Rodrigues,
     v_i the bone (i < link) or the point's offset (i = link) in link i; palm points: C = offset, P = Q = 0.
     """
@@ -131,6 +131,9 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     P = V - along
     Q = torch.linalg.cross(ep, V, dim=-1)
     C = along.sum(1) + torch.where((part == 5)[:, None], off, 0)  # (69, 3)
+    # homogeneous: a fourth coordinate 1 + sum(cos * 0 + sin * 0) = 1 exactly
+    P, Q = (torch.cat([M, torch.zeros(69, 3, 1, dtype=dt)], 2) for M in (P, Q))
+    C = torch.cat([C, torch.ones(69, 1, dtype=dt)], 1)
     return FKConstants(
         links.base_R.permute(1, 2, 0)[..., None].contiguous(), links.base_t.T[..., None].contiguous(),
         K[:, 0].permute(1, 2, 0)[..., None].contiguous(), links.axis_K2[:, 0].permute(1, 2, 0)[..., None].contiguous(),
@@ -170,8 +173,9 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # loop re-evaluated them for every point and coordinate (~2500 vector sin/cos per call)
     trig = torch.cat([torch.cat([phi.cos(), phi.sin()]), phi.new_zeros(6, 1, n)], 1)  # (6, 6, N)
     cp, sp = trig[:3, k.part], trig[3:, k.part]  # (3 links, 69, N)
-    w = k.C + (cp[:, None] * k.P + sp[:, None] * k.Q).sum(0)  # (3, 69, N), finger frame
-    w = torch.cat([w, torch.ones_like(w[:1])])  # (4, 69, N): homogeneous
+    # (4, 69, N), finger frame, homogeneous: the constants' fourth row makes it 1, so there is no cat here
+    # (every cat's parts are views the C++ wrapper creates in every ICP step)
+    w = k.C + (cp[:, None] * k.P + sp[:, None] * k.Q).sum(0)
     # the same value as T[part] + A[part] w (the sum's last term is T * 1), but its forward-mode tangent is
     # now one sum too: compiled, the point term gathers the tangent of the chosen centre from one buffer
     # instead of adding T's tangent, gathered through the point's part, to the rest's
