@@ -88,10 +88,11 @@ class FKConstants(NamedTuple):
     base_R (3, 3, 5, 1), base_t (3, 5, 1): finger base frames, matrix indices leading;
     abd_K, abd_K2 (3, 3, 5, 1): cross-product matrix of each abduction axis and its square;
     part (69,) long: the part carrying each point;
-    P, Q (3 links, 4, 69, 1), C (4, 69, 1), homogeneous (the fourth coordinate's row is 0 in P and Q, 1 in C):
-    in the abducted finger frame a point is C + sum_i cos(phi_i) P_i + sin(phi_i) Q_i, phi = (flex, flex + pip, flex + pip + dip) (flexion, pip and
-    dip turn about one axis), P_i = v_i - e (e . v_i), Q_i = e x v_i, C = sum_i e (e . v_i) by Rodrigues,
-    v_i the bone (i < link) or the point's offset (i = link) in link i; palm points: C = offset, P = Q = 0.
+    P, Q (3 links, 4, 69, 1), C (4, 69, 1), homogeneous (the fourth coordinate's row is 0 in P and Q, 1 in
+    C): in the abducted finger frame a point is C + sum_i cos(phi_i) P_i + sin(phi_i) Q_i, phi = (flex,
+    flex + pip, flex + pip + dip) (flexion, pip and dip turn about one axis), P_i = v_i - e (e . v_i),
+    Q_i = e x v_i, C = sum_i e (e . v_i) by Rodrigues, v_i the bone (i < link) or the point's offset
+    (i = link) in link i; palm points: C = offset, P = Q = 0.
     """
 
     base_R: torch.Tensor
@@ -132,8 +133,8 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     Q = torch.linalg.cross(ep, V, dim=-1)
     C = along.sum(1) + torch.where((part == 5)[:, None], off, 0)  # (69, 3)
     # homogeneous: a fourth coordinate 1 + sum(cos * 0 + sin * 0) = 1 exactly
-    P, Q = (torch.cat([M, torch.zeros(69, 3, 1, dtype=dt)], 2) for M in (P, Q))
-    C = torch.cat([C, torch.ones(69, 1, dtype=dt)], 1)
+    P, Q = (torch.cat([M, M.new_zeros(*M.shape[:2], 1)], 2) for M in (P, Q))
+    C = torch.cat([C, C.new_ones(C.shape[0], 1)], 1)
     return FKConstants(
         links.base_R.permute(1, 2, 0)[..., None].contiguous(), links.base_t.T[..., None].contiguous(),
         K[:, 0].permute(1, 2, 0)[..., None].contiguous(), links.axis_K2[:, 0].permute(1, 2, 0)[..., None].contiguous(),
