@@ -104,13 +104,13 @@ def test_parameter_draws_are_int32_and_unchanged(model, frames, subset):
     assert all(torch.equal(x, y) for x, y in zip(a, b))
 
 
-@pytest.mark.parametrize("refresh", [1, 5])
-def test_packed_frame_is_the_frame(model, frames, refresh):
+def test_packed_frame_is_the_frame(model, frames):
     """The scan bodies read the frame and the constants as views of a few packed buffers: every tensor
     comes back with its dtype, shape and values, and the eager scan frame (which reads the views) gives the
-    python-loop frame's outputs (which reads the originals), bitwise."""
+    python-loop frame's outputs (which reads the originals), bitwise.  With refresh_every=5 both scan
+    bodies unpack (the step's and the correspondence group's); the compiled frames' tests cover the rest."""
     theta, obs = frames[0]
-    opt = Optimizer(model, OptimConfig(generations=2, particles=8, refresh_every=refresh))
+    opt = Optimizer(model, OptimConfig(generations=2, particles=8, refresh_every=5))
     args = opt._frame_inputs(obs, init_particles(model, theta, 8, torch.Generator().manual_seed(0)),
                              torch.Generator().manual_seed(3))
     fr, const = args[7], args[8]
