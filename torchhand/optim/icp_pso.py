@@ -140,13 +140,9 @@ class _Packed(NamedTuple):
     layout: tuple
 
 
-def _small_tensors(fr: _Frame, const: _Constants) -> tuple:
-    return (fr.points_t, fr.intrinsics, *const[:6], *const.fk)
-
-
 def _pack(fr: _Frame, const: _Constants) -> _Packed:
     """``_Frame`` and ``_Constants`` as a ``_Packed`` (one small copy per frame); ``_unpack`` inverts it."""
-    small = _small_tensors(fr, const)
+    small = (fr.points_t, fr.intrinsics, *const[:-1], *const.fk)  # the fk constants are _Constants' last field
     dtypes = list(dict.fromkeys(t.dtype for t in small))
     sizes, layout = [0] * len(dtypes), []
     for t in small:
@@ -159,10 +155,9 @@ def _pack(fr: _Frame, const: _Constants) -> _Packed:
 
 def _unpack(p: _Packed) -> tuple:
     """(frame, constants) as views of a ``_Packed``'s buffers: the same values, bitwise."""
-    views = [p.flat[slot][o:o + math.prod(shape)].view(shape) for slot, o, shape in p.layout]
-    fk = FKConstants(*views[-len(FKConstants._fields):])
-    pts, intr, lower, upper, max_step, sqrt_w, pairs, radii = views[:-len(FKConstants._fields)]
-    return _Frame(pts, p.depth, p.dist_mm, intr), _Constants(lower, upper, max_step, sqrt_w, pairs, radii, fk)
+    pts, intr, *rest = (p.flat[slot][o:o + math.prod(shape)].view(shape) for slot, o, shape in p.layout)
+    nf = len(FKConstants._fields)
+    return _Frame(pts, p.depth, p.dist_mm, intr), _Constants(*rest[:-nf], FKConstants(*rest[-nf:]))
 
 
 def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None):
