@@ -7,7 +7,10 @@ import pytest
 from nbclient import NotebookClient
 
 NB_DIR = Path(__file__).resolve().parents[1] / "notebooks"
-QUICK = ["01_hand_model.ipynb", "02_optimizers.ipynb", "03_tracking.ipynb"]
+# 02 and 03 compile optimizers (~80 s each): they run with `pytest -m slow`, so that the default run stays
+# within its ~10-minute budget; 01 runs in both
+QUICK = ["01_hand_model.ipynb", pytest.param("02_optimizers.ipynb", marks=pytest.mark.slow),
+         pytest.param("03_tracking.ipynb", marks=pytest.mark.slow)]
 
 
 def _run(name, tmp_path):

@@ -160,7 +160,10 @@ def test_same_seed_same_result(model, frames):
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
 
 
-@pytest.mark.parametrize("method,extra", [("icp-pso", {}), ("icp", {}), ("pso", {}), ("icp-pso", {"subset_size": 3}),
+# the subset step (configs/accurate.yaml, ~50 s of compiling) runs with `pytest -m slow`: the default run
+# stays within its ~10-minute budget
+@pytest.mark.parametrize("method,extra", [("icp-pso", {}), ("icp", {}), ("pso", {}),
+                                          pytest.param("icp-pso", {"subset_size": 3}, marks=pytest.mark.slow),
                                           ("icp-pso", {"refresh_every": 3})])
 def test_compiled_matches_eager(model, frames, method, extra):
     """torch.compile changes float rounding only: same seed, same pose to within a fraction of a mm.
