@@ -4,8 +4,8 @@ import pytest
 import torch
 
 from torchhand.baselines.sphere_render import render_spheres
-from torchhand.cost import (Cost, ObservationTensors, collision_pairs, collision_residuals, point_residuals,
-                            silhouette_residuals)
+from torchhand.cost import (Cost, ObservationTensors, collision_pairs, collision_residuals, nearest_sphere,
+                            point_residuals, silhouette_residuals)
 from torchhand.eval.perturb import LEVELS, perturb_to_level
 from torchhand.sensing.camera import Camera
 from torchhand.sensing.observation import observe
@@ -18,6 +18,31 @@ def test_point_term_zero_on_sphere_surfaces():
     assert point_residuals(on, centers, radii).abs().max() < 1e-3
     off = torch.tensor([[0.0, 0.0, 80.0], [50.0, 0.0, 100.0]])  # 10 mm out; at a centre: 5 mm inside
     assert torch.allclose(point_residuals(off, centers, radii)[0], torch.tensor([10.0, 5.0]), atol=1e-3)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_nearest_sphere_keys_pick_the_nearest_surface(dtype):
+    """The integer keys (the surface distance's bits, low bits replaced by the index) against a float64
+    argmin of |d - r|: the same sphere wherever the best two surfaces differ by more than the keys' tie
+    resolution (a relative 2^-17 in float32; measured differences above it are real, not rounding), the
+    lowest index among exact ties, a valid index when a centre is NaN."""
+    g = torch.Generator().manual_seed(0)
+    pts = torch.randn(512, 3, generator=g, dtype=torch.float64) * 60
+    cen = torch.randn(4, 48, 3, generator=g, dtype=torch.float64) * 60
+    rad = torch.rand(48, generator=g, dtype=torch.float64) * 15 + 2
+    cen[:, 7] = cen[:, 3]  # two identical spheres: 3 always wins over 7
+    rad[7] = rad[3]
+    cen[0, 40] = float("nan")
+    idx = nearest_sphere(pts.to(dtype), cen.to(dtype), rad.to(dtype))
+    assert idx.shape == (4, 512) and idx.dtype == torch.int64
+    dist = ((pts[None, :, None] - cen[:, None]).norm(dim=-1) - rad).abs().nan_to_num(float("inf"))  # (4, 512, 48)
+    dist[..., 7] = float("inf")  # 7 ties with 3 exactly, and 3 must win
+    two = dist.topk(2, -1, largest=False).values
+    clear = (two[..., 1] - two[..., 0]) > 2e-5 * two[..., 1] + 1e-6  # not a tie at float32's resolution
+    assert clear.float().mean() > 0.99
+    assert torch.equal(idx[clear], dist.argmin(-1)[clear])
+    assert not (idx == 7).any() and (idx == 3).any()
+    assert ((idx >= 0) & (idx < 48)).all()
 
 
 def test_silhouette_term_cases():

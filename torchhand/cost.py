@@ -44,36 +44,44 @@ class CostTerms(NamedTuple):
 
 
 # Nearest-sphere keys: the (S, K, N) table reduces with one vectorised integer ``amin`` over keys
-# (int32(D * 2^10) << 6) | k, k < 64 the sphere index, instead of ``argmin``, whose index-tracking
-# reduction compiles to ~1.7x slower code (2.5x in the (N, S, K) layout; benchmarks/README.md); an
-# integer min also avoids the NaN-propagating float min's compare-and-blend per table entry.  The key
-# resolves surface distances D to 2^-10 mm: spheres whose surfaces are within 0.001 mm of each other count
-# as tied and the lower index wins, as with argmin; the residual itself is then computed exactly on the
-# chosen sphere.  Keys are exact for D < 32 m; a NaN or absurd D yields a valid (arbitrary) index.
-_KEY_SCALE = 1024.0
+# bits(|D|) with the low 6 bits replaced by k < 64, the sphere index, instead of ``argmin``, whose
+# index-tracking reduction compiles to ~1.7x slower code (2.5x in the (N, S, K) layout;
+# benchmarks/README.md); an integer min also avoids the NaN-propagating float min's compare-and-blend
+# per table entry.  A non-negative float's bits order as the float does, so the key is the surface
+# distance D = sqrt(d2) - r reinterpreted as an integer, one AND clearing its sign (the abs) and low
+# bits: two integer ops per table entry where scaling D to a fixed-point integer took four (multiply,
+# convert, shift, abs; session 17: the table alone 0.86x its time, the paper's frame 0.93x paired).
+# Spheres whose surface distances agree to a relative 2^-17 (float32; 2^-46 float64) count as tied and
+# the lower index wins, as with argmin; the residual itself is then computed exactly on the chosen
+# sphere.  A NaN's key is above every finite one.
 _KEY_BITS = 6
+_INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
 
 
 def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
     """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) -> (S, N) long, the index of
-    the sphere whose surface is nearest to each point (to 0.001 mm, see ``_KEY_SCALE``).  Not
-    differentiated: a correspondence."""
+    the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, see the keys above).
+    Not differentiated: a correspondence."""
     k = centers_t.shape[1]
     if k > 1 << _KEY_BITS:
         raise ValueError(f"nearest_sphere supports at most {1 << _KEY_BITS} spheres, got {k}")
     c = centers_t.detach()
+    itype = _INT_OF.get(c.dtype)
+    if itype is None:
+        raise TypeError(f"nearest_sphere needs float32 or float64 centres, got {c.dtype}")
     px, py, pz = (points_t[i][:, None, None] for i in range(3))
     d2 = (px - c[0]) ** 2 + (py - c[1]) ** 2 + (pz - c[2]) ** 2  # (S, K, N)
-    dist = (d2.sqrt() - radii[:, None]).abs()
-    slot = torch.arange(k, dtype=torch.int32, device=dist.device)[:, None]
-    key = (((dist * _KEY_SCALE).to(torch.int32) << _KEY_BITS) | slot).amin(1)  # (S, N)
-    return (key & ((1 << _KEY_BITS) - 1)).clamp(max=k - 1).long()
+    signed = d2.sqrt() - radii.to(c.dtype)[:, None]
+    slot = torch.arange(k, dtype=itype, device=c.device)[:, None]
+    low = (1 << _KEY_BITS) - 1
+    key = ((signed.view(itype) & (torch.iinfo(itype).max ^ low)) | slot).amin(1)  # (S, N)
+    return (key & low).long()
 
 
 def nearest_sphere(points: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
     """x(p): index of the sphere whose surface is nearest to each point. points (S, 3), centers (N, K, 3),
     radii (K,) -> (N, S) long.  A correspondence, not differentiated (centres are detached); surface
-    distances closer than 0.001 mm count as ties (lowest index wins)."""
+    distances that agree to a relative 2^-17 (float32) count as ties (lowest index wins)."""
     return nearest_sphere_t(points.T, centers.permute(2, 1, 0), radii).T
 
 
