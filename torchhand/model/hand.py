@@ -56,17 +56,6 @@ def _mv(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return (a * v[None]).sum(1)
 
 
-def euler_xyz_channels(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> torch.Tensor:
-    """``euler_xyz_to_matrix`` with the matrix indices leading: angles (...) each -> (3, 3, ...)."""
-    ca, sa, cb, sb, cc, sc = a.cos(), a.sin(), b.cos(), b.sin(), c.cos(), c.sin()
-    r = [
-        cb * cc, -cb * sc, sb,
-        ca * sc + sa * sb * cc, ca * cc - sa * sb * sc, -sa * cb,
-        sa * sc - ca * sb * cc, sa * cc + ca * sb * sc, ca * cb,
-    ]
-    return torch.stack(r).reshape(3, 3, *a.shape)
-
-
 class LinkConstants(NamedTuple):
     """Buffers of the per-link FK (``local_kinematics``): base_R (5, 3, 3), base_t (5, 3), axis_K / axis_K2
     (5, 4, 3, 3) cross-product matrices of the finger joint axes and their squares, bone_offsets (5, 3, 3),
@@ -85,24 +74,31 @@ class FKConstants(NamedTuple):
     ``fast_fk_constants``.  Outputs are the 48 sphere centres then the 21 joints (69 points); "part" 0-4
     is a finger, 5 the palm.
 
-    base_R (3, 3, 5, 1), base_t (3, 5, 1): finger base frames, matrix indices leading;
-    abd_K, abd_K2 (3, 3, 5, 1): cross-product matrix of each abduction axis and its square;
+    base (4, 4, 6, 1): each part's base frame, homogeneous, matrix indices leading (the palm's is I);
+    abd_K, abd_K2 (4, 4, 6, 1): the cross-product matrix of each finger's abduction axis and its square,
+    zero-padded to 4 x 4 (the palm's are zero: it does not abduct);
     part (69,) long: the part carrying each point;
     P, Q (3 links, 4, 69, 1), C (4, 69, 1), homogeneous (the fourth coordinate's row is 0 in P and Q, 1 in
     C): in the abducted finger frame a point is C + sum_i cos(phi_i) P_i + sin(phi_i) Q_i, phi = (flex,
     flex + pip, flex + pip + dip) (flexion, pip and dip turn about one axis), P_i = v_i - e (e . v_i),
     Q_i = e x v_i, C = sum_i e (e . v_i) by Rodrigues, v_i the bone (i < link) or the point's offset
     (i = link) in link i; palm points: C = offset, P = Q = 0.
+    rot_bases (3 axes, 3, 3, 4, 1), eye (4, 4, 1, 1), t_column (1, 4, 1), abd_part (6,) long: fixed
+    matrices and indices of ``fk_channels`` (``_rotation_bases``), here so that the compiled optimizer
+    packs them with the rest instead of taking each as one more input of every ICP step.
     """
 
-    base_R: torch.Tensor
-    base_t: torch.Tensor
+    base: torch.Tensor
     abd_K: torch.Tensor
     abd_K2: torch.Tensor
     part: torch.Tensor
     P: torch.Tensor
     Q: torch.Tensor
     C: torch.Tensor
+    rot_bases: torch.Tensor
+    eye: torch.Tensor
+    t_column: torch.Tensor
+    abd_part: torch.Tensor
 
 
 def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_offset: torch.Tensor) -> FKConstants:
@@ -135,12 +131,31 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     # homogeneous: a fourth coordinate 1 + sum(cos * 0 + sin * 0) = 1 exactly
     P, Q = (torch.cat([M, M.new_zeros(*M.shape[:2], 1)], 2) for M in (P, Q))
     C = torch.cat([C, C.new_ones(C.shape[0], 1)], 1)
+    base = torch.eye(4, dtype=dt).repeat(6, 1, 1)  # (6 parts, 4, 4)
+    base[:5, :3, :3] = links.base_R
+    base[:5, :3, 3] = links.base_t
+    abd = torch.zeros(2, 6, 4, 4, dtype=dt)
+    abd[0, :5, :3, :3] = K[:, 0]
+    abd[1, :5, :3, :3] = links.axis_K2[:, 0]
+    lead = lambda M: M.permute(1, 2, 0)[..., None].contiguous()  # (6, 4, 4) -> (4, 4, 6, 1)
     return FKConstants(
-        links.base_R.permute(1, 2, 0)[..., None].contiguous(), links.base_t.T[..., None].contiguous(),
-        K[:, 0].permute(1, 2, 0)[..., None].contiguous(), links.axis_K2[:, 0].permute(1, 2, 0)[..., None].contiguous(),
+        lead(base), lead(abd[0]), lead(abd[1]),
         part, P.permute(1, 2, 0)[..., None].contiguous(), Q.permute(1, 2, 0)[..., None].contiguous(),
-        C.T[..., None].contiguous(),
+        C.T[..., None].contiguous(), _rotation_bases(dt), torch.eye(4, dtype=dt)[:, :, None, None],
+        torch.tensor([0, 0, 0, 1], dtype=dt)[None, :, None],
+        torch.tensor([0, 1, 2, 3, 4, 0]),  # the palm (part 5) takes finger 0's angle, times zero bases
     )
+
+
+def _rotation_bases(dt) -> torch.Tensor:
+    """(3 axes, 3 terms, 3, 4, 1): the rotation by angle x about axis i is B[i, 0] + cos(x) B[i, 1] +
+    sin(x) B[i, 2] (its first three columns; the fourth is zero, for a homogeneous transform)."""
+    B = torch.zeros(3, 3, 3, 4, 1, dtype=dt)
+    for ax, (i, j) in enumerate([(1, 2), (2, 0), (0, 1)]):  # the plane each axis turns
+        B[ax, 0, ax, ax] = 1
+        B[ax, 1, i, i] = B[ax, 1, j, j] = 1
+        B[ax, 2, i, j], B[ax, 2, j, i] = -1, 1
+    return B
 
 
 def _functorch_wrapped(t: torch.Tensor) -> bool:
@@ -153,21 +168,25 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
 
     theta_t (26, N) -> centers (3, 48, N), joints (3, 21, N), mm.  Every coordinate array is contiguous
     over particles, the innermost vectorised dimension of the compiled loops.  Per particle: the global
-    rotation, one 3x3 frame per finger (base, abduction, global rotation and scale folded together), then
-    every point as that frame applied to a fixed combination of cos/sin of its cumulative flexion angles
-    (``FKConstants``): no per-link matrix chain, a handful of fused loops compiled.
+    transform, one 3x4 frame per part (base, abduction, global rotation, scale and translation folded
+    together; part 5 the palm), then every point as its part's frame applied to a fixed combination of
+    cos/sin of its cumulative flexion angles (``FKConstants``): no per-link matrix chain, a handful of fused
+    loops compiled.
     """
     n = theta_t.shape[1]
-    Rg = euler_xyz_channels(theta_t[3], theta_t[4], theta_t[5]) * scale  # (3, 3, N)
+    # the global transform G = [scale R | t] (3, 4, N) and the parts' frames (3, 4, 6, N) as sums of
+    # products with constant matrices, with no cat (every part of a cat is a view the C++ wrapper creates
+    # in every ICP step: 44 -> 14 views per step, the paper's frame 0.92-0.96x paired, session 17).  The
+    # zero and one entries add exact zeros, so the values are bitwise the same as the cat's.
+    cos, sin = theta_t[3:6].cos(), theta_t[3:6].sin()
+    B = k.rot_bases
+    Rx, Ry = (B[i, 0, :, :3] + cos[i] * B[i, 1, :, :3] + sin[i] * B[i, 2, :, :3] for i in (0, 1))  # (3, 3, N)
+    Rz = B[2, 0] + cos[2] * B[2, 1] + sin[2] * B[2, 2]  # (3, 4, N), a zero fourth column
+    G = _mm(_mm(Rx, Ry), Rz) * scale + theta_t[:3, None, :] * k.t_column
     q = theta_t[6:].reshape(5, 4, n)
-    a = q[:, 0]
-    eye = torch.eye(3, dtype=theta_t.dtype, device=theta_t.device)[:, :, None, None]
-    R_abd = eye + a.sin() * k.abd_K + (1 - a.cos()) * k.abd_K2  # (3, 3, 5, N)
-    A = _mm(Rg[:, :, None], _mm(k.base_R, R_abd))  # (3, 3, 5, N)
-    t = theta_t[:3, None, :]
-    T = t + _mv(Rg[:, :, None], k.base_t)  # (3, 5, N)
-    # part 5: the palm; the translation as a fourth column, so that a point is one 4-term sum (below)
-    A = torch.cat([torch.cat([A, Rg[:, :, None]], 2), torch.cat([T, t], 1)[:, None]], 1)  # (3, 4, 6, N)
+    a = q[:, 0].index_select(0, k.abd_part)  # (6, N); the palm's bases are zero
+    R_abd = k.eye + a.sin() * k.abd_K + (1 - a.cos()) * k.abd_K2  # (4, 4, 6, N)
+    A = _mm(G[:, :, None], _mm(k.base, R_abd))  # (3, 4, 6, N): part 5 is the palm, G itself
     flex = q[:, 1]
     phi = torch.stack([flex, flex + q[:, 2], flex + q[:, 2] + q[:, 3]])  # (3, 5, N)
     # cos and sin go into one small buffer before the per-point gather: gathered directly, the compiled
