@@ -177,7 +177,8 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # the global transform G = [scale R | t] (3, 4, N) and the parts' frames (3, 4, 6, N) as sums of
     # products with constant matrices, with no cat (every part of a cat is a view the C++ wrapper creates
     # in every ICP step: 44 -> 14 views per step, the paper's frame 0.92-0.96x paired, session 17).  The
-    # zero and one entries add exact zeros, so the values are bitwise the same as the cat's.
+    # constants' zeros and ones only add exact zeros, so every value is bitwise that of the explicit
+    # formulas (``euler_xyz_to_matrix``, the finger frames times the translation as a separate sum).
     cos, sin = theta_t[3:6].cos(), theta_t[3:6].sin()
     B = k.rot_bases
     Rx, Ry = (B[i, 0, :, :3] + cos[i] * B[i, 1, :, :3] + sin[i] * B[i, 2, :, :3] for i in (0, 1))  # (3, 3, N)
@@ -196,9 +197,10 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # (4, 69, N), finger frame, homogeneous: the constants' fourth row makes it 1, so there is no cat here
     # (every cat's parts are views the C++ wrapper creates in every ICP step)
     w = k.C + (cp[:, None] * k.P + sp[:, None] * k.Q).sum(0)
-    # the same value as T[part] + A[part] w (the sum's last term is T * 1), but its forward-mode tangent is
-    # now one sum too: compiled, the point term gathers the tangent of the chosen centre from one buffer
-    # instead of adding T's tangent, gathered through the point's part, to the rest's
+    # one 4-term sum per coordinate, the frame's translation column times w's 1 the last term: its
+    # forward-mode tangent is one sum too, so compiled, the point term gathers the tangent of the chosen
+    # centre from one buffer instead of adding the translation's tangent, gathered through the point's
+    # part, to the rest's
     out = _mv(A[:, :, k.part], w)  # (3, 69, N)
     return out[:, :NUM_SPHERES], out[:, NUM_SPHERES:]
 
