@@ -160,9 +160,9 @@ def test_same_seed_same_result(model, frames):
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
 
 
-# the subset step (configs/accurate.yaml, ~50 s of compiling) runs with `pytest -m slow`: the default run
-# stays within its ~10-minute budget
-@pytest.mark.parametrize("method,extra", [("icp-pso", {}), ("icp", {}), ("pso", {}),
+# the subset step (configs/accurate.yaml) and the ICP baseline (~40-50 s of compiling each) run with
+# `pytest -m slow`: the default run stays within its ~10-minute budget
+@pytest.mark.parametrize("method,extra", [("icp-pso", {}), pytest.param("icp", {}, marks=pytest.mark.slow), ("pso", {}),
                                           pytest.param("icp-pso", {"subset_size": 3}, marks=pytest.mark.slow),
                                           ("icp-pso", {"refresh_every": 3})])
 def test_compiled_matches_eager(model, frames, method, extra):
