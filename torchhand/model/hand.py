@@ -131,17 +131,17 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     # homogeneous: a fourth coordinate 1 + sum(cos * 0 + sin * 0) = 1 exactly
     P, Q = (torch.cat([M, M.new_zeros(*M.shape[:2], 1)], 2) for M in (P, Q))
     C = torch.cat([C, C.new_ones(C.shape[0], 1)], 1)
-    base = torch.eye(4, dtype=dt).repeat(6, 1, 1)  # (6 parts, 4, 4)
+    eye = torch.eye(4, dtype=dt)
+    base = eye.repeat(6, 1, 1)  # (6 parts, 4, 4)
     base[:5, :3, :3] = links.base_R
     base[:5, :3, 3] = links.base_t
     abd = torch.zeros(2, 6, 4, 4, dtype=dt)
     abd[0, :5, :3, :3] = K[:, 0]
     abd[1, :5, :3, :3] = links.axis_K2[:, 0]
-    lead = lambda M: M.permute(1, 2, 0)[..., None].contiguous()  # (6, 4, 4) -> (4, 4, 6, 1)
+    lead = lambda M: M.permute(1, 2, 0)[..., None].contiguous()  # (a, b, c) -> (b, c, a, 1): matrix indices lead
     return FKConstants(
-        lead(base), lead(abd[0]), lead(abd[1]),
-        part, P.permute(1, 2, 0)[..., None].contiguous(), Q.permute(1, 2, 0)[..., None].contiguous(),
-        C.T[..., None].contiguous(), _rotation_bases(dt), torch.eye(4, dtype=dt)[:, :, None, None],
+        lead(base), lead(abd[0]), lead(abd[1]), part, lead(P), lead(Q),
+        C.T[..., None].contiguous(), _rotation_bases(dt), eye[:, :, None, None],
         torch.tensor([0, 0, 0, 1], dtype=dt)[None, :, None],
         torch.tensor([0, 1, 2, 3, 4, 0]),  # the palm (part 5) takes finger 0's angle, times zero bases
     )
