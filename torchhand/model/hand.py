@@ -86,6 +86,9 @@ class FKConstants(NamedTuple):
     rot_bases (3 axes, 3, 3, 4, 1), eye (4, 4, 1, 1), t_column (1, 4, 1), abd_part (6,) long: fixed
     matrices and indices of ``fk_channels`` (``_rotation_bases``), here so that the compiled optimizer
     packs them with the rest instead of taking each as one more input of every ICP step.
+    phi_sum (3 links, 3 joints, 1, 1): phi_l = sum_i phi_sum[l, i] (flex, pip, dip)_i, lower-triangular
+    ones; flex_part (69,) long: the finger whose cos/sin each point reads (``part``, the palm's 5 -> 0: its
+    P and Q are zero, so any finite angle does).
     """
 
     base: torch.Tensor
@@ -99,6 +102,8 @@ class FKConstants(NamedTuple):
     eye: torch.Tensor
     t_column: torch.Tensor
     abd_part: torch.Tensor
+    phi_sum: torch.Tensor
+    flex_part: torch.Tensor
 
 
 def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_offset: torch.Tensor) -> FKConstants:
@@ -144,6 +149,7 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
         C.T[..., None].contiguous(), _rotation_bases(dt), eye[:, :, None, None],
         torch.tensor([0, 0, 0, 1], dtype=dt)[None, :, None],
         torch.tensor([0, 1, 2, 3, 4, 0]),  # the palm (part 5) takes finger 0's angle, times zero bases
+        torch.ones(3, 3, dtype=dt).tril()[..., None, None], part.clamp(max=4),
     )
 
 
@@ -188,12 +194,16 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     a = q[:, 0].index_select(0, k.abd_part)  # (6, N); the palm's bases are zero
     R_abd = k.eye + a.sin() * k.abd_K + (1 - a.cos()) * k.abd_K2  # (4, 4, 6, N)
     A = _mm(G[:, :, None], _mm(k.base, R_abd))  # (3, 4, 6, N): part 5 is the palm, G itself
-    flex = q[:, 1]
-    phi = torch.stack([flex, flex + q[:, 2], flex + q[:, 2] + q[:, 3]])  # (3, 5, N)
+    # phi (3, 5, N) = (flex, flex + pip, flex + pip + dip), summed in that order, as a product with constant
+    # zeros and ones instead of a stack (each stacked part is a view the C++ wrapper creates in every ICP
+    # step, primal and tangent): the same values (adding 0 * q changes nothing)
+    L = k.phi_sum
+    phi = L[:, 0] * q[:, 1] + L[:, 1] * q[:, 2] + L[:, 2] * q[:, 3]
     # cos and sin go into one small buffer before the per-point gather: gathered directly, the compiled
-    # loop re-evaluated them for every point and coordinate (~2500 vector sin/cos per call)
-    trig = torch.cat([torch.cat([phi.cos(), phi.sin()]), phi.new_zeros(6, 1, n)], 1)  # (6, 6, N)
-    cp, sp = trig[:3, k.part], trig[3:, k.part]  # (3 links, 69, N)
+    # loop re-evaluated them for every point and coordinate (~2500 vector sin/cos per call).  Palm points
+    # read finger 0's (``flex_part``) times their zero P and Q, so the table needs no zero block
+    trig = torch.cat([phi.cos(), phi.sin()])  # (6, 5, N)
+    cp, sp = trig[:3, k.flex_part], trig[3:, k.flex_part]  # (3 links, 69, N)
     # (4, 69, N), finger frame, homogeneous: the constants' fourth row makes it 1, so there is no cat here
     # (every cat's parts are views the C++ wrapper creates in every ICP step)
     w = k.C + (cp[:, None] * k.P + sp[:, None] * k.Q).sum(0)
