@@ -201,7 +201,7 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     phi = L[:, 0] * q[:, 1] + L[:, 1] * q[:, 2] + L[:, 2] * q[:, 3]
     # cos and sin go into one small buffer before the per-point gather: gathered directly, the compiled
     # loop re-evaluated them for every point and coordinate (~2500 vector sin/cos per call).  Palm points
-    # read finger 0's (``flex_part``) times their zero P and Q, so the table needs no zero block
+    # read finger 0's (``flex_part``) times their zero P and Q, so this buffer needs no zero block for them
     trig = torch.cat([phi.cos(), phi.sin()])  # (6, 5, N)
     cp, sp = trig[:3, k.flex_part], trig[3:, k.flex_part]  # (3 links, 69, N)
     # (4, 69, N), finger frame, homogeneous: the constants' fourth row makes it 1, so there is no cat here
