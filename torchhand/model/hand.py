@@ -125,7 +125,7 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     part = torch.cat([f_sph, torch.full((1,), 5), f_j])  # (69,): wrist joint on the palm
     lk = torch.cat([l_sph, torch.full((1,), -1), l_j])
     off = torch.cat([sphere_offset.to(dt), torch.zeros(1, 3, dtype=dt), o_j])  # (69, 3)
-    fi = part.clamp(max=4)
+    fi = part.clamp(max=4)  # the finger of each point, the palm's taking finger 0 (its P, Q are zero)
     i = torch.arange(3)[None, :, None]  # link slot
     V = torch.where(i < lk[:, None, None], links.bone_offsets[fi], 0) + torch.where(i == lk[:, None, None], off[:, None], 0)
     ep = e[fi][:, None, :].expand_as(V)  # (69, 3, 3)
@@ -149,7 +149,7 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
         C.T[..., None].contiguous(), _rotation_bases(dt), eye[:, :, None, None],
         torch.tensor([0, 0, 0, 1], dtype=dt)[None, :, None],
         torch.tensor([0, 1, 2, 3, 4, 0]),  # the palm (part 5) takes finger 0's angle, times zero bases
-        torch.ones(3, 3, dtype=dt).tril()[..., None, None], part.clamp(max=4),
+        torch.ones(3, 3, dtype=dt).tril()[..., None, None], fi,
     )
 
 
