@@ -119,6 +119,35 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _first_frame(cfg, depths, poses) -> dict:
+    """A fresh process's start: seconds from building the tracker to its first tracked frame (the compile,
+    or loading it from inductor's on-disk caches), the pose it gives, and the caches' counters."""
+    from torch._dynamo.utils import counters
+
+    from torchhand import Camera, Tracker
+
+    t0 = time.perf_counter()
+    tracker = Tracker(cfg)
+    tracker.reset(poses[0])
+    pose = tracker.step(depths[0], Camera.msra()).pose
+    seconds = time.perf_counter() - t0
+    caches = {k: v for group in ("aot_autograd", "inductor") for k, v in counters[group].items()
+              if "cache" in k or "bypass" in k}
+    return {"seconds": seconds, "pose": pose.tolist(), "caches": caches}
+
+
+def _fresh_starts(argv_base: list) -> dict:
+    """Two fresh processes on one new, empty inductor cache directory: the first compiles everything
+    (what a user's first run does), the second loads what the first saved (every later run)."""
+    with tempfile.TemporaryDirectory(prefix="torchhand_bench_cache_") as cache:
+        env = dict(os.environ, TORCHINDUCTOR_CACHE_DIR=cache)
+        runs = [json.loads(subprocess.run(argv_base + ["--first-frame-only"], env=env, capture_output=True, text=True,
+                                          check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
+    cold, warm = runs
+    return {"cold_s": cold["seconds"], "warm_s": warm["seconds"], "same_pose": cold["pose"] == warm["pose"],
+            "cold_caches": cold["caches"], "warm_caches": warm["caches"]}
+
+
 def _throughput(cfg, depths, joints, poses, pipelined: bool, repeats: int = 3):
     """Wall-clock FPS over the whole clip (median of ``repeats`` passes after a warm-up pass) and the mean
     6-joint error of the last pass: the measure that counts for ``Tracker.track(pipelined=True)``, whose
@@ -174,9 +203,12 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", dest="progress", action="store_false")
     p.add_argument("--memory-only", action="store_true",
                    help="only the memory run, in this process; prints its JSON (what the full run spawns)")
+    p.add_argument("--first-frame-only", action="store_true",
+                   help="only the first compiled frame, in this process; prints its JSON (what the full run spawns "
+                        "twice on an empty inductor cache)")
     p.add_argument("--clip-dir", default=None,
                    help="read the clip from this directory instead of rendering it (the full run passes its own "
-                        "to the --memory-only process)")
+                        "to the --memory-only and --first-frame-only processes)")
     a = p.parse_args(argv)
     from torchhand.allocator import allocation, speed_up_allocation
 
@@ -194,6 +226,9 @@ def main(argv=None) -> int:
     depths, joints, poses, clip_dir = _clip(frames, a.clip_dir)
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
     base = replace(base, optim=replace(base.optim, compile=False))  # the eager reference; compiled below
+    if a.first_frame_only:
+        print(json.dumps(_first_frame(replace(base, optim=replace(base.optim, compile=True)), depths, poses)))
+        return 0
     if a.memory_only:
         mem_cfg = replace(base, optim=replace(base.optim, compile=not a.no_compile))
         print(json.dumps(_memory(mem_cfg, depths, joints, poses, max(1, long_frames // frames), frames)))
@@ -294,6 +329,9 @@ def main(argv=None) -> int:
            "--threads", str(a.threads), "--clip-dir", str(clip_dir)] + (["--no-compile"] if a.no_compile else [])
     fresh = subprocess.run(cmd, capture_output=True, text=True, check=True)
     out["memory_fresh_process"] = json.loads(fresh.stdout.strip().splitlines()[-1])
+    if not (a.no_compile or a.quick):
+        out["compile_fresh_process"] = _fresh_starts([sys.executable, __file__, "--frames", str(frames), "--threads",
+                                                      str(a.threads), "--clip-dir", str(clip_dir)])
 
     out["loadavg_end"] = os.getloadavg()
     md = _markdown(out)
@@ -315,10 +353,16 @@ def _markdown(o: dict) -> str:
     for k in ("preprocess", "detect", "init", "optimize", "rest", "total"):
         L.append(f"| {k} | {o['stages_ms_eager'][k]:.2f} | {o['stages_ms'][k]:.2f} | {PAPER_MS.get(k, 40.0 if k == 'total' else float('nan')):.0f} |")
     L += ["", f"end-to-end FPS: compiled {o['fps']:.2f}, eager {o['fps_eager']:.2f} (paper 25); optimizer compile speed-up "
-          f"{o['compile_speedup']:.2f}x, first compiled frame {o.get('compile_first_frame_s', float('nan')):.1f} s",
+          f"{o['compile_speedup']:.2f}x, first compiled frame {o.get('compile_first_frame_s', float('nan')):.1f} s "
+          "in this process",
           f"mean 6-joint error: eager {o['error_eager_mm']:.2f} mm, compiled {o.get('error_compiled_mm', float('nan')):.2f} mm "
           f"(|delta| {o.get('accuracy_delta_mm', 0):.2f} mm, limit 0.5)",
           "FPS by threads: " + ", ".join(f"{k}: {v:.2f}" for k, v in o["fps_by_threads"].items()), ""]
+    if o.get("compile_fresh_process"):
+        c = o["compile_fresh_process"]
+        L[-1:-1] = [f"a fresh process's first tracked frame: {c['cold_s']:.1f} s on an empty inductor cache "
+                    f"(compiling), {c['warm_s']:.1f} s from the cache the first one saved "
+                    f"(same pose: {'yes' if c['same_pose'] else 'NO'})"]
     if o.get("variants"):
         L += ["end to end, wall clock over the clip (median of passes; `step`: Tracker.step per frame, "
               "`pipelined`: Tracker.track(pipelined=True), the next frame prepared while the optimizer runs; "

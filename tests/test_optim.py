@@ -231,6 +231,62 @@ def test_compiled_calls_raise_the_recompile_limit_in_any_thread(model, frames, m
     assert seen[1] >= 64  # a new thread starts at dynamo's default (seen[0], 8 in torch 2.13); the call raises it
 
 
+_CACHE_PROBE = """
+import json, sys
+import torch
+from torch._dynamo.utils import counters
+from torch._higher_order_ops import scan
+from torchhand.optim.icp_pso import _compile
+
+torch.set_num_threads(1)
+
+def compiled(factor):
+    def loop(x, xs):
+        def body(carry, y):
+            nxt = carry * factor + y
+            return nxt, nxt.clone()
+        return scan(body, x, xs)
+    return _compile(loop)
+
+runs = []
+for factor in map(float, sys.argv[1:]):
+    counters.clear()
+    carry, _ = compiled(factor)(torch.ones(4), torch.ones(3, 4))
+    runs.append({"carry": carry.tolist(), "aot": dict(counters["aot_autograd"]), "fx": dict(counters["inductor"])})
+print(json.dumps(runs))
+"""
+
+
+def test_compiled_loops_reach_the_on_disk_cache(tmp_path):
+    """The frame's scans are marked cacheable (``icp_pso._OPTIONS``): without the mark inductor's on-disk
+    caches skip every graph holding a scan, and each process compiled the frame again (~60 s).  Two fresh
+    processes on one empty cache directory compile a scan as the optimizer compiles its frame: the first
+    saves it; the second loads it with the same result, then compiles a loop whose body differs only in a
+    constant, which must not load the first one's entry (the key covers the body) and gets its own result."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, TORCHINDUCTOR_CACHE_DIR=str(tmp_path))
+    env.pop("TORCHINDUCTOR_FX_GRAPH_CACHE", None)
+    env.pop("TORCHINDUCTOR_AUTOGRAD_CACHE", None)
+
+    def run(*factors):
+        out = subprocess.run([sys.executable, "-c", _CACHE_PROBE, *map(str, factors)], env=env, capture_output=True,
+                             text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-2000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    (first,), (second, other) = run(2), run(2, 3)
+    # carry_t = factor * carry_{t-1} + 1 from 1, three steps: 2 -> 15, 3 -> 40
+    assert first["carry"] == [15.0] * 4 and second["carry"] == [15.0] * 4 and other["carry"] == [40.0] * 4
+    assert first["aot"].get("autograd_cache_saved") == 1 and not first["aot"].get("autograd_cache_bypass")
+    assert second["aot"].get("autograd_cache_hit") == 1 and not second["aot"].get("autograd_cache_miss")
+    assert other["aot"].get("autograd_cache_miss") == 1 and not other["aot"].get("autograd_cache_hit")
+    assert other["fx"].get("fxgraph_cache_miss") == 1
+
+
 def test_refresh_must_divide_the_steps():
     with pytest.raises(ValueError, match="refresh_every must divide"):
         OptimConfig(icp_steps=10, refresh_every=3)

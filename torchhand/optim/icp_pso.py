@@ -304,7 +304,7 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
 
 _COMPILED: dict = {}
 _LOOP = "scan"
-# Inductor options of the compiled frame.  Both were measured while the frame was still several
+# Inductor options of the compiled frame.  The first two were measured while the frame was still several
 # compiled calls (116 -> 70 ms for the C++ wrapper, 64 -> 54 ms without bounds checks); with one call per
 # frame they are worth 0-25% (benchmarks/ablate_optimizer.py, two runs: 41.2 vs 51.3 / 49.1 ms and
 # 52.7 vs 52.3 / 53.0 ms per frame), the size of this machine's noise.
@@ -317,7 +317,16 @@ _LOOP = "scan"
 #   region costs a barrier; with the larger chunk only the big ones (the nearest-sphere table) are
 #   parallel.  Six runs of each, alternating order: median 51.3 -> 43.0 ms per frame (0.84x, run-to-run
 #   spread +-8 ms), identical results; every loop serial is slower (59.1 ms), as is 262144 (71.3 ms).
-_OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536}
+# - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
+#   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
+#   marked, so every process compiled the frame anew (~60 s on the AMD machine).  Marked, a later process
+#   loads it (~20 s, most of it dynamo tracing the frame again).  torch calls the mark unsafe because a
+#   cache key might miss what an operator's body depends on; scan and while_loop bodies are plain
+#   graph modules, which the key hashes with the graph (tests/test_optim.py holds a changed body to a
+#   cache miss).  Keyed by the torch version, as torch's own docs suggest.
+_CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
+_OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536,
+                  "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS}
 
 
 def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
