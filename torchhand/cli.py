@@ -12,7 +12,8 @@ def _add_bool(p, name: str, default: bool, help: str):
     p.add_argument(f"--{name}", dest=name.replace("-", "_"), action=argparse.BooleanOptionalAction, default=default, help=help)
 
 
-_COMPILE_HELP = ("torch.compile the optimizer, 10-60 s once (default: as the preset says; the presets "
+_COMPILE_HELP = ("torch.compile the optimizer: ~60-80 s the first time on a machine, ~10 s in later processes, "
+                 "which load it from inductor's on-disk cache (default: as the preset says; the presets "
                  "compile, --no-compile runs eagerly, ~75x slower)")
 
 
