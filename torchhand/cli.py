@@ -63,6 +63,9 @@ def _tracker_config(a):
         from dataclasses import replace
 
         cfg = replace(cfg, optim=replace(cfg.optim, compile=a.compile), forth=replace(cfg.forth, compile=a.compile))
+    if cfg.optim.compile:  # otherwise the first frame's progress bar stands still for a minute, unexplained
+        print("torchhand: the first frame compiles the optimizer (~60-80 s the first time on a machine, ~10 s "
+              "once inductor's on-disk cache holds it)", file=sys.stderr)
     return cfg
 
 
