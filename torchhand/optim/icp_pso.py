@@ -320,10 +320,11 @@ _LOOP = "scan"
 # - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
 #   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
 #   marked, so every process compiled the frame anew (60-78 s on the AMD machine).  Marked, a later
-#   process loads it (9-11 s, 5 of them dynamo tracing the frame again; benchmarks/bench_tracker.py).  torch calls the mark unsafe because a
-#   cache key might miss what an operator's body depends on; scan and while_loop bodies are plain
-#   graph modules, which the key hashes with the graph (tests/test_optim.py holds a changed body to a
-#   cache miss).  Keyed by the torch version, as torch's own docs suggest.
+#   process loads it (9-11 s, 5 of them dynamo tracing the frame again; benchmarks/bench_tracker.py).
+#   torch calls the mark unsafe because a cache key might miss what an operator's body depends on; scan
+#   and while_loop bodies are plain graph modules, which the key hashes with the graph
+#   (tests/test_optim.py holds a changed body to a cache miss).  Keyed by the torch version, as the
+#   option's comment in torch/_inductor/config.py suggests.
 _CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
 _OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536,
                   "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS}
