@@ -5,8 +5,8 @@
 #   tables, half of the optimizer's time;
 # - 14 generations instead of 20.
 # Accuracy, subject 1 at scale 1.1: one-frame protocol 9.85 mm / 63.3% (paper.yaml 9.99 / 62.8%), but
-# tracking (Table 2, thirty seeds) 23.51 mm against paper.yaml's 21.05: 2.5 mm worse, mostly from the
-# fewer generations.
+# tracking (Table 2, thirty seeds, current code) 23.92 mm against paper.yaml's 20.72: 3.2 mm worse
+# (each of the two settings alone costs 2.4-3.3 mm).
 scale: 1.0
 camera: msra
 finger_init: true
