@@ -131,19 +131,22 @@ def _first_frame(cfg, depths, poses) -> dict:
     tracker.reset(poses[0])
     pose = tracker.step(depths[0], Camera.msra()).pose
     seconds = time.perf_counter() - t0
-    caches = {k: v for group in ("aot_autograd", "inductor") for k, v in counters[group].items()
-              if "cache" in k or "bypass" in k}
+    caches = {k: v for group in ("aot_autograd", "inductor") for k, v in counters[group].items() if "cache" in k}
     return {"seconds": seconds, "pose": pose.tolist(), "caches": caches}
 
 
-def _fresh_starts(argv_base: list) -> dict:
+def _in_fresh_process(args: list, env: dict | None = None) -> dict:
+    """This script run again in a new process with ``args`` (one of the ``--*-only`` modes); its JSON line."""
+    done = subprocess.run([sys.executable, __file__, *args], env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _fresh_starts(args: list) -> dict:
     """Two fresh processes on one new, empty inductor cache directory: the first compiles everything
     (what a user's first run does), the second loads what the first saved (every later run)."""
     with tempfile.TemporaryDirectory(prefix="torchhand_bench_cache_") as cache:
         env = dict(os.environ, TORCHINDUCTOR_CACHE_DIR=cache)
-        runs = [json.loads(subprocess.run(argv_base + ["--first-frame-only"], env=env, capture_output=True, text=True,
-                                          check=True).stdout.strip().splitlines()[-1]) for _ in range(2)]
-    cold, warm = runs
+        cold, warm = (_in_fresh_process(args + ["--first-frame-only"], env) for _ in range(2))
     return {"cold_s": cold["seconds"], "warm_s": warm["seconds"], "same_pose": cold["pose"] == warm["pose"],
             "cold_caches": cold["caches"], "warm_caches": warm["caches"]}
 
@@ -325,13 +328,11 @@ def main(argv=None) -> int:
     # memory over a long run: in a fresh process that only tracks (what a user's tracker holds), and here,
     # where every variant above has been compiled too
     out.update(_memory(run_cfg, depths, joints, poses, max(1, long_frames // frames), frames))
-    cmd = [sys.executable, __file__, "--memory-only", "--frames", str(frames), "--long", str(long_frames),
-           "--threads", str(a.threads), "--clip-dir", str(clip_dir)] + (["--no-compile"] if a.no_compile else [])
-    fresh = subprocess.run(cmd, capture_output=True, text=True, check=True)
-    out["memory_fresh_process"] = json.loads(fresh.stdout.strip().splitlines()[-1])
+    same_clip = ["--frames", str(frames), "--threads", str(a.threads), "--clip-dir", str(clip_dir)]
+    out["memory_fresh_process"] = _in_fresh_process(
+        same_clip + ["--memory-only", "--long", str(long_frames)] + (["--no-compile"] if a.no_compile else []))
     if not (a.no_compile or a.quick):
-        out["compile_fresh_process"] = _fresh_starts([sys.executable, __file__, "--frames", str(frames), "--threads",
-                                                      str(a.threads), "--clip-dir", str(clip_dir)])
+        out["compile_fresh_process"] = _fresh_starts(same_clip)
 
     out["loadavg_end"] = os.getloadavg()
     md = _markdown(out)
