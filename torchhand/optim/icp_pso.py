@@ -330,10 +330,11 @@ _LOOP = "scan"
 #   ICP step's parallel loop stores the point term's squared distance, and the serial sums of the
 #   Gauss-Newton step recompute every residual from it: a square root and a radius gather per point and
 #   particle, while the second thread waits.  At 8 the loop stores the residual itself, the sums are three
-#   multiply-adds per element, and the silhouette and collision loops join the parallel region
-#   (TORCH_LOGS=output_code).  Paired on the AMD machine (60 pairs, bitwise the same outputs): 0.94 / 0.90
-#   / 0.93 of the paper's frame, fast.yaml's 0.89, realtime.yaml's 0.99.  It is a narrow optimum: 6 and
-#   7 gave 1.00, 10 to 16 gave 1.12-1.14 (the residual is then recomputed in the sums too).
+#   multiply-adds per element, and the silhouette and collision loops move inside the parallel region
+#   (still on one thread, as `omp single` blocks; TORCH_LOGS=output_code).  Paired on the AMD machine
+#   (60 pairs, bitwise the same outputs): 0.94 / 0.90 / 0.93 of the paper's frame, fast.yaml's 0.89,
+#   realtime.yaml's 0.99.  It is a narrow optimum: 6 and 7 gave 1.00, 10 to 16 gave 1.12-1.14 (the
+#   residual is then recomputed in the sums too).
 #   `python benchmarks/ablate_cost_terms.py --only realize` measures it against the default.
 _CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
 _OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536,
