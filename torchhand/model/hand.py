@@ -83,9 +83,10 @@ class FKConstants(NamedTuple):
     flex + pip, flex + pip + dip) (flexion, pip and dip turn about one axis), P_i = v_i - e (e . v_i),
     Q_i = e x v_i, C = sum_i e (e . v_i) by Rodrigues, v_i the bone (i < link) or the point's offset
     (i = link) in link i; palm points: C = offset, P = Q = 0.
-    rot_bases (3 axes, 3, 3, 4, 1), eye (4, 4, 1, 1), t_column (1, 4, 1), abd_part (6,) long: fixed
-    matrices and indices of ``fk_channels`` (``_rotation_bases``), here so that the compiled optimizer
-    packs them with the rest instead of taking each as one more input of every ICP step.
+    rot_bases (3 axes, 3, 3, 4, 1), eye (4, 4, 1, 1), t_column (1, 4, 1), rot_angles (9,) long: fixed
+    matrices and indices of ``fk_channels`` (``_rotation_bases``; the pose parameters of the three global
+    rotations, then of each part's abduction, the palm taking finger 0's), here so that the compiled
+    optimizer packs them with the rest instead of taking each as one more input of every ICP step.
     phi_sum (3 links, 3 joints, 1, 1): phi_l = sum_i phi_sum[l, i] (flex, pip, dip)_i, lower-triangular
     ones; flex_part (69,) long: the finger whose cos/sin each point reads (``part``, the palm's 5 -> 0: its
     P and Q are zero, so any finite angle does).
@@ -101,7 +102,7 @@ class FKConstants(NamedTuple):
     rot_bases: torch.Tensor
     eye: torch.Tensor
     t_column: torch.Tensor
-    abd_part: torch.Tensor
+    rot_angles: torch.Tensor
     phi_sum: torch.Tensor
     flex_part: torch.Tensor
 
@@ -148,7 +149,8 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
         lead(base), lead(abd[0]), lead(abd[1]), part, lead(P), lead(Q),
         C.T[..., None].contiguous(), _rotation_bases(dt), eye[:, :, None, None],
         torch.tensor([0, 0, 0, 1], dtype=dt)[None, :, None],
-        torch.tensor([0, 1, 2, 3, 4, 0]),  # the palm (part 5) takes finger 0's angle, times zero bases
+        # the palm (part 5) takes finger 0's abduction angle, times its zero bases
+        torch.tensor([3, 4, 5, *(6 + 4 * f for f in (0, 1, 2, 3, 4, 0))]),
         torch.ones(3, 3, dtype=dt).tril()[..., None, None], fi,
     )
 
@@ -185,14 +187,17 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # in every ICP step: 44 -> 14 views per step, the paper's frame 0.92-0.96x paired, session 17).  The
     # constants' zeros and ones only add exact zeros, so every value is bitwise that of the explicit
     # formulas (``euler_xyz_to_matrix``, the finger frames times the translation as a separate sum).
-    cos, sin = theta_t[3:6].cos(), theta_t[3:6].sin()
+    # cos and sin of the global rotations and the abductions go into one small buffer first: taken in
+    # place, the compiled loops re-evaluated them for every matrix entry they feed (9 and 16 times)
+    rot_trig = theta_t.index_select(0, k.rot_angles)
+    rot_trig = torch.cat([rot_trig.cos(), rot_trig.sin()])  # (18, N): cos then sin of the 9 angles
+    cos, sin = rot_trig[:3], rot_trig[9:12]
     B = k.rot_bases
     Rx, Ry = (B[i, 0, :, :3] + cos[i] * B[i, 1, :, :3] + sin[i] * B[i, 2, :, :3] for i in (0, 1))  # (3, 3, N)
     Rz = B[2, 0] + cos[2] * B[2, 1] + sin[2] * B[2, 2]  # (3, 4, N), a zero fourth column
     G = _mm(_mm(Rx, Ry), Rz) * scale + theta_t[:3, None, :] * k.t_column
     q = theta_t[6:].reshape(5, 4, n)
-    a = q[:, 0].index_select(0, k.abd_part)  # (6, N); the palm's bases are zero
-    R_abd = k.eye + a.sin() * k.abd_K + (1 - a.cos()) * k.abd_K2  # (4, 4, 6, N)
+    R_abd = k.eye + rot_trig[12:] * k.abd_K + (1 - rot_trig[3:9]) * k.abd_K2  # (4, 4, 6, N)
     A = _mm(G[:, :, None], _mm(k.base, R_abd))  # (3, 4, 6, N): part 5 is the palm, G itself
     # phi (3, 5, N) = (flex, flex + pip, flex + pip + dip), summed in that order, as a product with constant
     # zeros and ones instead of a stack (each stacked part is a view the C++ wrapper creates in every ICP
