@@ -188,7 +188,9 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # constants' zeros and ones only add exact zeros, so every value is bitwise that of the explicit
     # formulas (``euler_xyz_to_matrix``, the finger frames times the translation as a separate sum).
     # cos and sin of the global rotations and the abductions go into one small buffer first: taken in
-    # place, the compiled loops re-evaluated them for every matrix entry they feed (9 and 16 times)
+    # place, the compiled loops re-evaluated them for every matrix entry they feed (9 and 16 times).  This
+    # cat's two parts are views the wrapper creates per call, but it buys more than they cost: the paper's
+    # frame 0.92-0.94x paired, bitwise the same (session 21; with the nine angles concatenated, not gathered: 0.97x)
     rot_trig = theta_t.index_select(0, k.rot_angles)
     rot_trig = torch.cat([rot_trig.cos(), rot_trig.sin()])  # (18, N): cos then sin of the 9 angles
     cos, sin = rot_trig[:3], rot_trig[9:12]
