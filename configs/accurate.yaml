@@ -22,4 +22,4 @@ optim:
   clusters: 4
   subset_size: 3
   elitist: true
-  compile: true    # one compiled call per frame (~60-80 s to compile once per machine, then ~10 s to load from inductor's on-disk cache); false runs eagerly, ~75x slower
+  compile: true    # one compiled call per frame (~60-100 s to compile once per machine, then ~10 s to load from inductor's on-disk cache); false runs eagerly, ~75x slower

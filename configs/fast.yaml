@@ -13,4 +13,4 @@ optim:
   generations: 10
   icp_steps: 10
   clusters: 4
-  compile: true    # one compiled call per frame (~60-80 s to compile once per machine, then ~10 s to load from inductor's on-disk cache); false runs eagerly, ~75x slower
+  compile: true    # one compiled call per frame (~60-100 s to compile once per machine, then ~10 s to load from inductor's on-disk cache); false runs eagerly, ~75x slower

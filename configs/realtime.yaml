@@ -20,4 +20,4 @@ optim:
   icp_steps: 10
   clusters: 4
   refresh_every: 10
-  compile: true    # one compiled call per frame (~60-80 s to compile once per machine, then ~10 s to load from inductor's on-disk cache); false runs eagerly, ~75x slower
+  compile: true    # one compiled call per frame (~60-100 s to compile once per machine, then ~10 s to load from inductor's on-disk cache); false runs eagerly, ~75x slower

@@ -12,7 +12,7 @@ def _add_bool(p, name: str, default: bool, help: str):
     p.add_argument(f"--{name}", dest=name.replace("-", "_"), action=argparse.BooleanOptionalAction, default=default, help=help)
 
 
-_COMPILE_HELP = ("torch.compile the optimizer: ~60-80 s the first time on a machine, ~10 s in later processes, "
+_COMPILE_HELP = ("torch.compile the optimizer: ~60-100 s the first time on a machine, ~10 s in later processes, "
                  "which load it from inductor's on-disk cache (default: as the preset says; the presets "
                  "compile, --no-compile runs eagerly, ~75x slower)")
 
@@ -64,7 +64,7 @@ def _tracker_config(a):
 
         cfg = replace(cfg, optim=replace(cfg.optim, compile=a.compile), forth=replace(cfg.forth, compile=a.compile))
     if cfg.optim.compile:  # otherwise the first frame's progress bar stands still for a minute, unexplained
-        print("torchhand: the first frame compiles the optimizer (~60-80 s the first time on a machine, ~10 s "
+        print("torchhand: the first frame compiles the optimizer (~60-100 s the first time on a machine, ~10 s "
               "once inductor's on-disk cache holds it)", file=sys.stderr)
     return cfg
 

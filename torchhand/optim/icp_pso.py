@@ -319,7 +319,7 @@ _LOOP = "scan"
 #   spread +-8 ms), identical results; every loop serial is slower (59.1 ms), as is 262144 (71.3 ms).
 # - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
 #   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
-#   marked, so every process compiled the frame anew (60-83 s on the AMD machine).  Marked, a later
+#   marked, so every process compiled the frame anew (60-99 s on the AMD machine).  Marked, a later
 #   process loads it (9-11 s, 5 of them dynamo tracing the frame again; benchmarks/bench_tracker.py).
 #   torch calls the mark unsafe because a cache key might miss what an operator's body depends on; scan
 #   and while_loop bodies are plain graph modules, which the key hashes with the graph
