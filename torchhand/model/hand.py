@@ -191,15 +191,15 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # place, the compiled loops re-evaluated them for every matrix entry they feed (9 and 16 times).  This
     # cat's two parts are views the wrapper creates per call, but it buys more than they cost: the paper's
     # frame 0.92-0.94x paired, bitwise the same (session 21; with the nine angles concatenated, not gathered: 0.97x)
-    rot_trig = theta_t.index_select(0, k.rot_angles)
-    rot_trig = torch.cat([rot_trig.cos(), rot_trig.sin()])  # (18, N): cos then sin of the 9 angles
-    cos, sin = rot_trig[:3], rot_trig[9:12]
+    ang = theta_t.index_select(0, k.rot_angles)  # (9, N): the 3 global rotations, then the 6 parts' abductions
+    rot_trig = torch.cat([ang.cos(), ang.sin()])
+    cos, sin = rot_trig[:9], rot_trig[9:]
     B = k.rot_bases
     Rx, Ry = (B[i, 0, :, :3] + cos[i] * B[i, 1, :, :3] + sin[i] * B[i, 2, :, :3] for i in (0, 1))  # (3, 3, N)
     Rz = B[2, 0] + cos[2] * B[2, 1] + sin[2] * B[2, 2]  # (3, 4, N), a zero fourth column
     G = _mm(_mm(Rx, Ry), Rz) * scale + theta_t[:3, None, :] * k.t_column
     q = theta_t[6:].reshape(5, 4, n)
-    R_abd = k.eye + rot_trig[12:] * k.abd_K + (1 - rot_trig[3:9]) * k.abd_K2  # (4, 4, 6, N)
+    R_abd = k.eye + sin[3:] * k.abd_K + (1 - cos[3:]) * k.abd_K2  # (4, 4, 6, N)
     A = _mm(G[:, :, None], _mm(k.base, R_abd))  # (3, 4, 6, N): part 5 is the palm, G itself
     # phi (3, 5, N) = (flex, flex + pip, flex + pip + dip), summed in that order, as a product with constant
     # zeros and ones instead of a stack (each stacked part is a view the C++ wrapper creates in every ICP
