@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchhand.model.hand import HandModel, euler_xyz_to_matrix
+from torchhand.model.hand import HandModel, euler_xyz_to_matrix, fk_channels
 from torchhand.model.layout import DOF_NAMES, JOINT_NAMES, NUM_SPHERES, SPHERES_PER_PART
 
 
@@ -36,6 +36,17 @@ def test_fast_fk_matches_pytorch_kinematics(model):
     assert (j - j_ref).abs().max() < 1e-4
     c32, j32 = model(th.float())
     assert (c32.double() - c_ref).abs().max() < 1e-3
+
+
+def test_fast_fk_without_joints_gives_the_same_centres(model):
+    """The ICP step's FK (``joints=False``: the 48 centres' constants only) gives the full FK's centres to
+    the last bit: the same operations on a subset of the points."""
+    th = random_poses(model, 64, dtype=torch.float32).T
+    k = model.fk_constants()
+    c, j = fk_channels(th, k, model.scale)
+    c48, none = fk_channels(th, k, model.scale, joints=False)
+    assert none is None and j.shape == (3, 21, 64)
+    assert torch.equal(c48, c)
 
 
 def test_bones_match_msra_subject1(model):

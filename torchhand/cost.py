@@ -192,7 +192,7 @@ def residual_vector(model: HandModel, theta: torch.Tensor, obs: ObservationTenso
                     pairs: torch.Tensor) -> torch.Tensor:
     """All weighted residuals of Eq. 1 as one (N, S + 48 + P) tensor; a pure function of tensors, so it
     composes with torch.func.jvp and torch.compile. sqrt_w (3,) square roots of the three weights."""
-    centers_t, _ = model.forward_channels(theta.T)
+    centers_t, _ = model.forward_channels(theta.T, joints=False)
     parts = residual_terms_t(centers_t, model.radii.to(theta.dtype), obs.sampled.T, obs.depth, obs.dist_mm,
                              obs.intrinsics, sqrt_w, pairs)
     return torch.cat(parts, dim=0).T
@@ -237,7 +237,7 @@ class Cost:
 
     def residual_terms(self, theta: torch.Tensor):
         """theta (N, 26) -> (point (N, S), silhouette (N, 48), collision (N, P)) weighted residuals."""
-        centers_t, _ = self.model.forward_channels(theta.T)
+        centers_t, _ = self.model.forward_channels(theta.T, joints=False)
         o = self.obs
         parts = residual_terms_t(centers_t, self.model.radii.to(theta.dtype), o.sampled.T, o.depth, o.dist_mm,
                                  o.intrinsics, self.sqrt_w.to(theta.dtype), self.pairs)

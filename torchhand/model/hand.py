@@ -171,15 +171,15 @@ def _functorch_wrapped(t: torch.Tensor) -> bool:
     return bool(test is not None and test(t))
 
 
-def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
+def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float, joints: bool = True):
     """Camera-frame FK, a pure function of tensors, particles last (the hot path's layout).
 
-    theta_t (26, N) -> centers (3, 48, N), joints (3, 21, N), mm.  Every coordinate array is contiguous
-    over particles, the innermost vectorised dimension of the compiled loops.  Per particle: the global
-    transform, one 3x4 frame per part (base, abduction, global rotation, scale and translation folded
-    together; part 5 the palm), then every point as its part's frame applied to a fixed combination of
-    cos/sin of its cumulative flexion angles (``FKConstants``): no per-link matrix chain, a handful of fused
-    loops compiled.
+    theta_t (26, N) -> centers (3, 48, N), joints (3, 21, N) (None if not ``joints``), mm.  Every
+    coordinate array is contiguous over particles, the innermost vectorised dimension of the compiled
+    loops.  Per particle: the global transform, one 3x4 frame per part (base, abduction, global rotation,
+    scale and translation folded together; part 5 the palm), then every point as its part's frame applied
+    to a fixed combination of cos/sin of its cumulative flexion angles (``FKConstants``): no per-link
+    matrix chain, a handful of fused loops compiled.
     """
     n = theta_t.shape[1]
     # the global transform G = [scale R | t] (3, 4, N) and the parts' frames (3, 4, 6, N) as sums of
@@ -210,16 +210,20 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float):
     # loop re-evaluated them for every point and coordinate (~2500 vector sin/cos per call).  Palm points
     # read finger 0's (``flex_part``) times their zero P and Q, so this buffer needs no zero block for them
     trig = torch.cat([phi.cos(), phi.sin()])  # (6, 5, N)
-    cp, sp = trig[:3, k.flex_part], trig[3:, k.flex_part]  # (3 links, 69, N)
-    # (4, 69, N), finger frame, homogeneous: the constants' fourth row makes it 1, so there is no cat here
+    # the points are the 48 centres, then the 21 joints (M = 69, or 48 without them): the ICP step needs
+    # no joints, and computed only to be dropped, its per-point loops (primal and tangent) ran over 69
+    pts = slice(None) if joints else slice(NUM_SPHERES)
+    part, flex_part = k.part[pts], k.flex_part[pts]
+    cp, sp = trig[:3, flex_part], trig[3:, flex_part]  # (3 links, M, N)
+    # (4, M, N), finger frame, homogeneous: the constants' fourth row makes it 1, so there is no cat here
     # (every cat's parts are views the C++ wrapper creates in every ICP step)
-    w = k.C + (cp[:, None] * k.P + sp[:, None] * k.Q).sum(0)
+    w = k.C[:, pts] + (cp[:, None] * k.P[:, :, pts] + sp[:, None] * k.Q[:, :, pts]).sum(0)
     # one 4-term sum per coordinate, the frame's translation column times w's 1 the last term: its
     # forward-mode tangent is one sum too, so compiled, the point term gathers the tangent of the chosen
     # centre from one buffer instead of adding the translation's tangent, gathered through the point's
     # part, to the rest's
-    out = _mv(A[:, :, k.part], w)  # (3, 69, N)
-    return out[:, :NUM_SPHERES], out[:, NUM_SPHERES:]
+    out = _mv(A[:, :, part], w)  # (3, M, N)
+    return out[:, :NUM_SPHERES], (out[:, NUM_SPHERES:] if joints else None)
 
 
 def local_kinematics_t(theta_t: torch.Tensor, k: LinkConstants):
@@ -410,12 +414,12 @@ class HandModel(nn.Module):
         """
         return local_kinematics(theta, self.link_constants())
 
-    def forward_channels(self, theta_t: torch.Tensor, scale: float | None = None):
+    def forward_channels(self, theta_t: torch.Tensor, scale: float | None = None, joints: bool = True):
         """The fast path's native layout, particles last: theta_t (26, N) -> centers (3, 48, N),
-        joints (3, 21, N), mm, camera frame (see ``fk_channels``)."""
+        joints (3, 21, N) (None if not ``joints``), mm, camera frame (see ``fk_channels``)."""
         if theta_t.ndim != 2 or theta_t.shape[0] != NUM_DOF:
             raise ValueError(f"theta_t must have shape ({NUM_DOF}, N), got {tuple(theta_t.shape)}")
-        return fk_channels(theta_t, self.fk_constants(), self.scale if scale is None else scale)
+        return fk_channels(theta_t, self.fk_constants(), self.scale if scale is None else scale, joints)
 
     def forward(self, theta: torch.Tensor, scale: float | None = None):
         """theta: (N, 26) -> centers (N, 48, 3), joints (N, 21, 3), mm, camera frame."""

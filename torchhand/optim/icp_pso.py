@@ -160,10 +160,10 @@ def _unpack(p: _Packed) -> tuple:
     return _Frame(pts, p.depth, p.dist_mm, intr), _Constants(*rest[:-nf], FKConstants(*rest[-nf:]))
 
 
-def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None):
-    """Residual terms (point (S, N), silhouette (48, N), collision (P, N)) and joints_t (3, 21, N) at t (26, N);
-    idx (S, N): fixed correspondences (default: nearest spheres)."""
-    centers_t, joints_t = fk_channels(t, const.fk, scale)
+def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None, joints: bool = True):
+    """Residual terms (point (S, N), silhouette (48, N), collision (P, N)) and joints_t (3, 21, N) at t (26, N)
+    (None if not ``joints``); idx (S, N): fixed correspondences (default: nearest spheres)."""
+    centers_t, joints_t = fk_channels(t, const.fk, scale, joints)
     r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
                          const.sqrt_w, const.pairs, idx)
     return r, joints_t
@@ -189,18 +189,18 @@ def _make_steps(scale: float, cfg: OptimConfig):
     kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
 
     def nearest(t, fr: _Frame, const: _Constants):
-        centers_t, _ = fk_channels(t.detach(), const.fk, scale)
+        centers_t, _ = fk_channels(t.detach(), const.fk, scale, joints=False)
         return nearest_sphere_t(fr.points_t, centers_t, const.radii)
 
     def icp_step(x, pbest_x, pbest_e, param, fr: _Frame, const: _Constants, idx=None):
         """idx (S, N): correspondences to use (default: found at x).  With stale ones e_in is an upper
         bound of the energy at x (the nearest sphere minimises each point's residual)."""
         if subset == 1:
-            fn = lambda t: _energy_terms(t, fr, const, scale, idx)[0]
+            fn = lambda t: _energy_terms(t, fr, const, scale, idx, joints=False)[0]
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
         else:
             x_new, e_in = gauss_newton_subset_step_t(
-                lambda t, i: _energy_terms(t, fr, const, scale, i)[0],
+                lambda t, i: _energy_terms(t, fr, const, scale, i, joints=False)[0],
                 (lambda t: nearest(t, fr, const)) if idx is None else (lambda t: idx), x, param,
                 const.max_step, const.lower, const.upper)
         better = e_in < pbest_e
