@@ -75,15 +75,16 @@ class FKConstants(NamedTuple):
     is a finger, 5 the palm.
 
     base (4, 4, 6, 1): each part's base frame, homogeneous, matrix indices leading (the palm's is I);
-    abd_K, abd_K2 (4, 4, 6, 1): the cross-product matrix of each finger's abduction axis and its square,
-    zero-padded to 4 x 4 (the palm's are zero: it does not abduct);
+    base_K, base_K2 (4, 4, 6, 1): the base frame times the cross-product matrix of the finger's abduction
+    axis and times its square, zero-padded to 4 x 4 (the palm's are zero: it does not abduct), so that the
+    abducted frame base @ R_abd is base + sin(abd) base_K + (1 - cos(abd)) base_K2 by Rodrigues;
     part (69,) long: the part carrying each point;
     P, Q (3 links, 4, 69, 1), C (4, 69, 1), homogeneous (the fourth coordinate's row is 0 in P and Q, 1 in
     C): in the abducted finger frame a point is C + sum_i cos(phi_i) P_i + sin(phi_i) Q_i, phi = (flex,
     flex + pip, flex + pip + dip) (flexion, pip and dip turn about one axis), P_i = v_i - e (e . v_i),
     Q_i = e x v_i, C = sum_i e (e . v_i) by Rodrigues, v_i the bone (i < link) or the point's offset
     (i = link) in link i; palm points: C = offset, P = Q = 0.
-    rot_bases (3 axes, 3, 3, 4, 1), eye (4, 4, 1, 1), t_column (1, 4, 1), rot_angles (9,) long: fixed
+    rot_bases (3 axes, 3, 3, 4, 1), t_column (1, 4, 1), rot_angles (9,) long: fixed
     matrices and indices of ``fk_channels`` (``_rotation_bases``; the pose parameters of the three global
     rotations, then of each part's abduction, the palm taking finger 0's), here so that the compiled
     optimizer packs them with the rest instead of taking each as one more input of every ICP step.
@@ -93,14 +94,13 @@ class FKConstants(NamedTuple):
     """
 
     base: torch.Tensor
-    abd_K: torch.Tensor
-    abd_K2: torch.Tensor
+    base_K: torch.Tensor
+    base_K2: torch.Tensor
     part: torch.Tensor
     P: torch.Tensor
     Q: torch.Tensor
     C: torch.Tensor
     rot_bases: torch.Tensor
-    eye: torch.Tensor
     t_column: torch.Tensor
     rot_angles: torch.Tensor
     phi_sum: torch.Tensor
@@ -137,8 +137,7 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     # homogeneous: a fourth coordinate 1 + sum(cos * 0 + sin * 0) = 1 exactly
     P, Q = (torch.cat([M, M.new_zeros(*M.shape[:2], 1)], 2) for M in (P, Q))
     C = torch.cat([C, C.new_ones(C.shape[0], 1)], 1)
-    eye = torch.eye(4, dtype=dt)
-    base = eye.repeat(6, 1, 1)  # (6 parts, 4, 4)
+    base = torch.eye(4, dtype=dt).repeat(6, 1, 1)  # (6 parts, 4, 4)
     base[:5, :3, :3] = links.base_R
     base[:5, :3, 3] = links.base_t
     abd = torch.zeros(2, 6, 4, 4, dtype=dt)
@@ -146,8 +145,8 @@ def fast_fk_constants(links: LinkConstants, sphere_link: torch.Tensor, sphere_of
     abd[1, :5, :3, :3] = links.axis_K2[:, 0]
     lead = lambda M: M.permute(1, 2, 0)[..., None].contiguous()  # (a, b, c) -> (b, c, a, 1): matrix indices lead
     return FKConstants(
-        lead(base), lead(abd[0]), lead(abd[1]), part, lead(P), lead(Q),
-        C.T[..., None].contiguous(), _rotation_bases(dt), eye[:, :, None, None],
+        lead(base), lead(base @ abd[0]), lead(base @ abd[1]), part, lead(P), lead(Q),
+        C.T[..., None].contiguous(), _rotation_bases(dt),
         torch.tensor([0, 0, 0, 1], dtype=dt)[None, :, None],
         # the palm (part 5) takes finger 0's abduction angle, times its zero bases
         torch.tensor([3, 4, 5, *(6 + 4 * f for f in (0, 1, 2, 3, 4, 0))]),
@@ -185,8 +184,8 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float, joints: boo
     # the global transform G = [scale R | t] (3, 4, N) and the parts' frames (3, 4, 6, N) as sums of
     # products with constant matrices, with no cat (every part of a cat is a view the C++ wrapper creates
     # in every ICP step: 44 -> 14 views per step, the paper's frame 0.92-0.96x paired, session 17).  The
-    # constants' zeros and ones only add exact zeros, so every value is bitwise that of the explicit
-    # formulas (``euler_xyz_to_matrix``, the finger frames times the translation as a separate sum).
+    # constants' zeros and ones only add exact zeros, so G is bitwise that of the explicit formulas
+    # (``euler_xyz_to_matrix``); the parts' frames are too, but for base @ K (below).
     # cos and sin of the global rotations and the abductions go into one small buffer first: taken in
     # place, the compiled loops re-evaluated them for every matrix entry they feed (9 and 16 times).  This
     # cat's two parts are views the wrapper creates per call, but it buys more than they cost: the paper's
@@ -199,8 +198,11 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float, joints: boo
     Rz = B[2, 0] + cos[2] * B[2, 1] + sin[2] * B[2, 2]  # (3, 4, N), a zero fourth column
     G = _mm(_mm(Rx, Ry), Rz) * scale + theta_t[:3, None, :] * k.t_column
     q = theta_t[6:].reshape(5, 4, n)
-    R_abd = k.eye + sin[3:] * k.abd_K + (1 - cos[3:]) * k.abd_K2  # (4, 4, 6, N)
-    A = _mm(G[:, :, None], _mm(k.base, R_abd))  # (3, 4, 6, N): part 5 is the palm, G itself
+    # the abducted frames base @ R_abd (4, 4, 6, N) as one 3-term sum with the constants' products instead
+    # of a 4 x 4 product per part and particle in every ICP step (primal and tangent): the paper's frame
+    # 0.98x paired (session 22).  Not bitwise: base @ K is rounded once, in the constants
+    bR = k.base + sin[3:] * k.base_K + (1 - cos[3:]) * k.base_K2
+    A = _mm(G[:, :, None], bR)  # (3, 4, 6, N): part 5 is the palm, G itself
     # phi (3, 5, N) = (flex, flex + pip, flex + pip + dip), summed in that order, as a product with constant
     # zeros and ones instead of a stack (each stacked part is a view the C++ wrapper creates in every ICP
     # step, primal and tangent): the same values (adding 0 * q changes nothing)
