@@ -31,6 +31,20 @@ PAPER_MS = {"preprocess": 2.0, "detect": 2.0, "init": 1.0, "optimize": 35.0}
 _COMPILED_PASSES = 3  # passes of the clip behind the compiled per-stage medians
 
 
+def _cpu() -> str:
+    """The processor's model name and the vector instruction set PyTorch's kernels use, e.g. "Intel(R) Xeon(R)
+    Processor, AVX512": this shared machine has changed between runs, and the speed changes with it."""
+    import platform
+
+    name = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as f:
+            name = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), name)
+    except OSError:
+        pass
+    return f"{name or 'unknown processor'}, {torch.backends.cpu.get_cpu_capability()}"
+
+
 def _clip(frames: int, directory=None):
     """The synthetic subject-1 clip: (depths, joints, poses, its directory).  Rendered into a new temporary
     directory (removed when this process exits), or read from ``directory`` where an earlier call put it."""
@@ -236,7 +250,7 @@ def main(argv=None) -> int:
         mem_cfg = replace(base, optim=replace(base.optim, compile=not a.no_compile))
         print(json.dumps(_memory(mem_cfg, depths, joints, poses, max(1, long_frames // frames), frames)))
         return 0
-    out = {"cores": os.cpu_count(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
+    out = {"cores": os.cpu_count(), "cpu": _cpu(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
            "allocator": allocation(),
            "config": "paper (ICP-PSO, 32 particles, 20 generations, m=10, k=4, 256 points, finger init)",
            "loadavg_start": os.getloadavg()}
@@ -345,7 +359,7 @@ def main(argv=None) -> int:
 
 
 def _markdown(o: dict) -> str:
-    L = [f"torchhand tracker benchmark: {o['cores']} cores, torch {o['torch']}, {o['threads']} threads, "
+    L = [f"torchhand tracker benchmark: {o['cores']} cores ({o.get('cpu', 'processor not recorded')}), torch {o['torch']}, {o['threads']} threads, "
          f"{o['frames']}-frame synthetic subject-1 clip, {o['config']}; load average {o['loadavg_start'][0]:.1f} "
          f"at start, {o['loadavg_end'][0]:.1f} at end (shared machine); allocation: {o.get('allocator', 'glibc')}", ""]
     L += [f"per-stage medians over the clip's frames (eager: one pass; compiled: {o.get('stage_passes', 1)} passes, "
