@@ -20,12 +20,17 @@ def test_point_term_zero_on_sphere_surfaces():
     assert torch.allclose(point_residuals(off, centers, radii)[0], torch.tensor([10.0, 5.0]), atol=1e-3)
 
 
+@pytest.mark.parametrize("fixed_point", [False, True], ids=["bitcast keys", "fixed-point keys"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-def test_nearest_sphere_keys_pick_the_nearest_surface(dtype):
-    """The integer keys (the surface distance's bits, low bits replaced by the index) against a float64
-    argmin of |d - r|: the same sphere wherever the best two surfaces differ by more than the keys' tie
-    resolution (a relative 2^-17 in float32; measured differences above it are real, not rounding), the
-    lowest index among exact ties, a valid index when a centre is NaN."""
+def test_nearest_sphere_keys_pick_the_nearest_surface(dtype, fixed_point, monkeypatch):
+    """Both integer keys (the surface distance's bits, or its fixed-point value on AVX-512, low bits replaced
+    by the index) against a float64 argmin of |d - r|: the same sphere wherever the best two surfaces differ
+    by more than the keys' tie resolution (a relative 2^-17 in float32, or 2^-14 mm, plus float32's rounding
+    of the distances; measured differences above it are real, not rounding), the lowest index among exact
+    ties, a valid index when a centre is NaN (never the NaN sphere)."""
+    import torchhand.cost
+
+    monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
     g = torch.Generator().manual_seed(0)
     pts = torch.randn(512, 3, generator=g, dtype=torch.float64) * 60
     cen = torch.randn(4, 48, 3, generator=g, dtype=torch.float64) * 60
@@ -38,10 +43,11 @@ def test_nearest_sphere_keys_pick_the_nearest_surface(dtype):
     dist = ((pts[None, :, None] - cen[:, None]).norm(dim=-1) - rad).abs().nan_to_num(float("inf"))  # (4, 512, 48)
     dist[..., 7] = float("inf")  # 7 ties with 3 exactly, and 3 must win
     two = dist.topk(2, -1, largest=False).values
-    clear = (two[..., 1] - two[..., 0]) > 2e-5 * two[..., 1] + 1e-6  # not a tie at float32's resolution
+    tie = 2.0 ** -13 if fixed_point else 1e-6  # twice the fixed-point keys' 2^-14 mm
+    clear = (two[..., 1] - two[..., 0]) > 2e-5 * two[..., 1] + tie  # not a tie at the keys' resolution
     assert clear.float().mean() > 0.99
     assert torch.equal(idx[clear], dist.argmin(-1)[clear])
-    assert not (idx == 7).any() and (idx == 3).any()
+    assert not (idx == 7).any() and (idx == 3).any() and not (idx[0] == 40).any()
     assert ((idx >= 0) & (idx < 48)).all()
 
 

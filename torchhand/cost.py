@@ -54,14 +54,27 @@ class CostTerms(NamedTuple):
 # Spheres whose surface distances agree to a relative 2^-17 (float32; 2^-46 float64) count as tied and
 # the lower index wins, as with argmin; the residual itself is then computed exactly on the chosen
 # sphere.  A NaN's key is above every finite one.
+#
+# On AVX-512 the bitcast costs more than it saves: inductor has no vectorised bitcast and scalarizes it (a
+# store to the stack and a reload), and GCC splits the 64-byte store into two 32-byte halves, so the reload
+# cannot be forwarded from them and waits for both to reach the cache, for every table entry (session 23's
+# profile: ~55% of the ICP step's parallel region on the instruction after that reload).  There the key is
+# fixed point instead: |D| in units of 2^-20 mm by a vectorised float-to-int conversion, clamped below
+# 2048 mm, its low 6 bits replaced by the index (ties: an absolute 2^-14 mm), its sign bit set so that a
+# NaN, which x86 converts to 0x80000000, comes out above every finite key: the table alone 0.66x its time,
+# the paper's frame 0.74x paired (benchmarks/README.md, Session 23).  On AVX2 the reload is forwarded, and
+# session 17's measurement stands.
 _KEY_BITS = 6
 _INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
+_FIXED_POINT_KEYS = torch.backends.cpu.get_cpu_capability() == "AVX512"
+_FIXED_MAX_MM = 2048.0 - 2.0 ** -13  # times 2^20: 2^31 - 128, exact in float32, below int32's limit
+_FIXED_UNITS_PER_MM = 2.0 ** 20
 
 
 def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
     """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) -> (S, N) long, the index of
-    the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, see the keys above).
-    Not differentiated: a correspondence."""
+    the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, or 2^-14 mm on
+    AVX-512: see the keys above).  Not differentiated: a correspondence."""
     k = centers_t.shape[1]
     if k > 1 << _KEY_BITS:
         raise ValueError(f"nearest_sphere supports at most {1 << _KEY_BITS} spheres, got {k}")
@@ -74,14 +87,18 @@ def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: tor
     signed = d2.sqrt() - radii.to(c.dtype)[:, None]
     slot = torch.arange(k, dtype=itype, device=c.device)[:, None]
     low = (1 << _KEY_BITS) - 1
-    key = ((signed.view(itype) & (torch.iinfo(itype).max ^ low)) | slot).amin(1)  # (S, N)
+    if _FIXED_POINT_KEYS:
+        q = (signed.abs().clamp_max(_FIXED_MAX_MM) * _FIXED_UNITS_PER_MM).to(itype)
+        key = ((q & ~low) ^ (slot | torch.iinfo(itype).min)).amin(1)  # (S, N)
+    else:
+        key = ((signed.view(itype) & (torch.iinfo(itype).max ^ low)) | slot).amin(1)  # (S, N)
     return (key & low).long()
 
 
 def nearest_sphere(points: torch.Tensor, centers: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
     """x(p): index of the sphere whose surface is nearest to each point. points (S, 3), centers (N, K, 3),
     radii (K,) -> (N, S) long.  A correspondence, not differentiated (centres are detached); surface
-    distances that agree to a relative 2^-17 (float32) count as ties (lowest index wins)."""
+    distances that agree to a relative 2^-17 (float32; 2^-14 mm on AVX-512) count as ties (lowest index wins)."""
     return nearest_sphere_t(points.T, centers.permute(2, 1, 0), radii).T
 
 
