@@ -62,8 +62,9 @@ class CostTerms(NamedTuple):
 # fixed point instead: |D| in units of 2^-20 mm by a vectorised float-to-int conversion, clamped below
 # 2048 mm, its low 6 bits replaced by the index (ties: an absolute 2^-14 mm), its sign bit set so that a
 # NaN, which x86 converts to 0x80000000, comes out above every finite key: the table alone 0.66x its time,
-# the paper's frame 0.74x paired (benchmarks/README.md, Session 23).  On AVX2 the reload is forwarded, and
-# session 17's measurement stands.
+# the paper's frame 0.74x paired (benchmarks/README.md, Session 23).  On AVX2 the store is one 32-byte vector
+# (its reload forwards; session 21's profile found that loop bound by the square root), and session 17's
+# measurement stands.
 _KEY_BITS = 6
 _INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
 _FIXED_POINT_KEYS = torch.backends.cpu.get_cpu_capability() == "AVX512"
