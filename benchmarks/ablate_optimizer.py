@@ -7,10 +7,10 @@ against eager.  Each variant compiles its own graph (30-60 s each); medians over
 Variants: the shipped configuration (generations and steps as nested scans: the graph holds one
 generation's code); without inductor's C++ wrapper; with inductor's bounds check on every gathered
 element; eager; correspondences refreshed every 2 or 10 ICP steps instead of every step; the subset ICP
-step (with and without the refresh) for comparison; inductor's default ``cpp.min_chunk_size`` (512:
-more, smaller parallel regions) and every loop serial.  ``--unrolled`` adds the 20 generations unrolled in
-the graph (a scan over the steps only): its compile did not finish in 8 minutes on this machine, which
-is why the generations are a scan too.
+step (with and without the refresh) for comparison; ``cpp.min_chunk_size`` 65536 (the ICP step's small
+loops serial, as ``omp single`` blocks, before session 24) and every loop serial.  ``--unrolled`` adds the
+20 generations unrolled in the graph (a scan over the steps only): its compile did not finish in 8 minutes
+on this machine, which is why the generations are a scan too.
 """
 from __future__ import annotations
 
@@ -49,9 +49,9 @@ def main(argv=None) -> int:
         ("without the C++ wrapper", {**shipped[0], "cpp_wrapper": False}, "scan", True, {}),
         ("with per-gather bounds checks", {**shipped[0], "assert_indirect_indexing": True}, "scan", True, {}),
         ("eager", shipped[0], "python", False, {}),
-        # inductor parallelises a loop only above cpp.min_chunk_size elements: more regions, more barriers
-        ("inductor's default parallel chunk (cpp.min_chunk_size 512 instead of 65536)",
-         {**shipped[0], "cpp.min_chunk_size": 512}, "scan", True, {}),
+        # inductor parallelises a loop only above cpp.min_chunk_size elements per thread
+        ("only the large loops parallel (cpp.min_chunk_size 65536 instead of 512)",
+         {**shipped[0], "cpp.min_chunk_size": 65536}, "scan", True, {}),
         ("every loop serial (cpp.min_chunk_size 2^30)",
          {**shipped[0], "cpp.min_chunk_size": 2 ** 30}, "scan", True, {}),
         ("correspondences refreshed every 2 ICP steps", shipped[0], "scan", True, {"refresh_every": 2}),

@@ -312,11 +312,16 @@ _LOOP = "scan"
 # - assert_indirect_indexing off: no bounds check per gathered element.  Every index in the hot path is
 #   in range by construction: sphere slots are masked to 6 bits and clamped, map lookups are clamped as
 #   integers (cost.py), the rest are constant tables.
-# - cpp.min_chunk_size 65536 (inductor's default 512): a loop is split across threads only above this
-#   much work.  At 32 particles most loops of a step are a few thousand elements, and each parallel
-#   region costs a barrier; with the larger chunk only the big ones (the nearest-sphere table) are
-#   parallel.  Six runs of each, alternating order: median 51.3 -> 43.0 ms per frame (0.84x, run-to-run
-#   spread +-8 ms), identical results; every loop serial is slower (59.1 ms), as is 262144 (71.3 ms).
+# - cpp.min_chunk_size 512 (inductor's default, set so that a change of default shows): a loop nest is split
+#   across threads when it has at least this many elements per thread.  Earlier, while the frame was several
+#   compiled calls with a parallel region each, 65536 won (six runs each: 51.3 -> 43.0 ms per frame): only
+#   the nearest-sphere table was parallel.  Since one ICP step is one kernel with one parallel region
+#   (realize_reads_threshold below), a small loop inside it costs the same barrier as an `omp for` as it
+#   does as an `omp single`, so 512 splits the silhouette, collision and Gauss-Newton sums and the forward
+#   kinematics between the threads instead of leaving one waiting.  Paired in one run on the Intel Xeon
+#   (AVX-512; 80-100 blocks of 3 calls, the same best cost): 0.955 / 0.966 / 0.936 of 65536's time; 1024
+#   and 4096 gave 1.017 / 1.008 (the silhouette stays serial), 256 0.961, 128 0.982 (benchmarks/README.md,
+#   Session 24).  Not measured on AVX2.
 # - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
 #   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
 #   marked, so every process compiled the frame anew (60-99 s on the AMD machine).  Marked, a later
@@ -331,13 +336,13 @@ _LOOP = "scan"
 #   Gauss-Newton step recompute every residual from it: a square root and a radius gather per point and
 #   particle, while the second thread waits.  At 8 the loop stores the residual itself, the sums are three
 #   multiply-adds per element, and the silhouette and collision loops move inside the parallel region
-#   (still on one thread, as `omp single` blocks; TORCH_LOGS=output_code).  Paired on the AMD machine
-#   (60 pairs, bitwise the same outputs): 0.94 / 0.90 / 0.93 of the paper's frame, fast.yaml's 0.89,
-#   realtime.yaml's 0.99.  It is a narrow optimum: 6 and 7 gave 1.00, 10 to 16 gave 1.12-1.14 (the
-#   residual is then recomputed in the sums too).
+#   (then on one thread, as `omp single` blocks, until the chunk size above; TORCH_LOGS=output_code).
+#   Paired on the AMD machine (60 pairs, bitwise the same outputs): 0.94 / 0.90 / 0.93 of the paper's
+#   frame, fast.yaml's 0.89, realtime.yaml's 0.99.  It is a narrow optimum: 6 and 7 gave 1.00, 10 to 16
+#   gave 1.12-1.14 (the residual is then recomputed in the sums too).
 #   `python benchmarks/ablate_cost_terms.py --only realize` measures it against the default.
 _CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
-_OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 65536,
+_OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 512,
                   "realize_reads_threshold": 8, "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS}
 
 
