@@ -51,6 +51,27 @@ def test_nearest_sphere_keys_pick_the_nearest_surface(dtype, fixed_point, monkey
     assert ((idx >= 0) & (idx < 48)).all()
 
 
+
+@pytest.mark.parametrize("fixed_point", [False, True], ids=["bitcast keys", "fixed-point keys"])
+def test_nearest_sphere_keys_far_from_every_sphere(fixed_point, monkeypatch):
+    """Beyond 2048 mm (float32) the fixed-point keys saturate: every sphere ties and the lowest index wins,
+    a NaN sphere among them (the documented limit; the bitcast keys still rank them).  Below it a NaN sphere
+    never wins, however far the finite ones are."""
+    import torchhand.cost
+
+    monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
+    cen = torch.zeros(1, 4, 3)
+    cen[0, :, 0] = torch.tensor([4000.0, 3000.0, 2500.0, 2040.0])
+    rad = torch.zeros(4)
+    pts = torch.zeros(1, 3)
+    assert nearest_sphere(pts, cen, rad).item() == 3  # 2040 mm: below the limit
+    cen[0, 3, 0] = 2100.0
+    assert nearest_sphere(pts, cen, rad).item() == (0 if fixed_point else 3)
+    cen[0, 0] = float("nan")
+    assert nearest_sphere(pts, cen, rad).item() == (0 if fixed_point else 3)
+    cen[0, 3, 0] = 2000.0
+    assert nearest_sphere(pts, cen, rad).item() == 3
+
 def test_silhouette_term_cases():
     cam = Camera(100.0, 100.0, 10.0, 10.0, 21, 21)
     depth = torch.zeros(21, 21)

@@ -59,23 +59,28 @@ class CostTerms(NamedTuple):
 # store to the stack and a reload), and GCC splits the 64-byte store into two 32-byte halves, so the reload
 # cannot be forwarded from them and waits for both to reach the cache, for every table entry (session 23's
 # profile: ~55% of the ICP step's parallel region on the instruction after that reload).  There the key is
-# fixed point instead: |D| in units of 2^-20 mm by a vectorised float-to-int conversion, clamped below
-# 2048 mm, its low 6 bits replaced by the index (ties: an absolute 2^-14 mm), its sign bit set so that a
-# NaN, which x86 converts to 0x80000000, comes out above every finite key: the table alone 0.66x its time,
-# the paper's frame 0.74x paired (benchmarks/README.md, Session 23).  On AVX2 the store is one 32-byte vector
-# (its reload forwards; session 21's profile found that loop bound by the square root), and session 17's
-# measurement stands.
+# fixed point instead: |D| in units of 2^-20 mm by a vectorised float-to-int conversion, its low 6 bits
+# replaced by the index (ties: an absolute 2^-14 mm), its sign bit set so that x86's "integer indefinite"
+# 0x80000000, the conversion of a NaN and of anything from 2048 mm up (2^43 mm in float64), comes out
+# above every key below 2048 mm: the table alone 0.66x its time, the paper's frame 0.74x paired
+# (benchmarks/README.md, Session 23).  Beyond 2048 mm every sphere ties (with a NaN one too) and the lowest
+# index wins; a clamp at 2048 mm told those apart from NaN only, and cost four of the table's 20 vector
+# operations per entry (a NaN-propagating minimum): without it, and with the slot bits loaded from a table
+# instead of broadcast from the loop counter, the paper's frame 0.97x paired (Session 24).  On AVX2 the
+# store is one 32-byte vector (its reload forwards; session 21's profile found that loop bound by the square
+# root), and session 17's measurement stands.
 _KEY_BITS = 6
 _INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
 _FIXED_POINT_KEYS = torch.backends.cpu.get_cpu_capability() == "AVX512"
-_FIXED_MAX_MM = 2048.0 - 2.0 ** -13  # times 2^20: 2^31 - 128, exact in float32, below int32's limit
 _FIXED_UNITS_PER_MM = 2.0 ** 20
+_SLOT_KEYS = {t: torch.arange(1 << _KEY_BITS, dtype=t) | torch.iinfo(t).min for t in _INT_OF.values()}
 
 
 def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
     """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) -> (S, N) long, the index of
     the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, or 2^-14 mm on
-    AVX-512: see the keys above).  Not differentiated: a correspondence."""
+    AVX-512, where surfaces 2048 mm away or more all tie in float32: see the keys above).  Not differentiated: a
+    correspondence."""
     k = centers_t.shape[1]
     if k > 1 << _KEY_BITS:
         raise ValueError(f"nearest_sphere supports at most {1 << _KEY_BITS} spheres, got {k}")
@@ -86,12 +91,12 @@ def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: tor
     px, py, pz = (points_t[i][:, None, None] for i in range(3))
     d2 = (px - c[0]) ** 2 + (py - c[1]) ** 2 + (pz - c[2]) ** 2  # (S, K, N)
     signed = d2.sqrt() - radii.to(c.dtype)[:, None]
-    slot = torch.arange(k, dtype=itype, device=c.device)[:, None]
     low = (1 << _KEY_BITS) - 1
     if _FIXED_POINT_KEYS:
-        q = (signed.abs().clamp_max(_FIXED_MAX_MM) * _FIXED_UNITS_PER_MM).to(itype)
-        key = ((q & ~low) ^ (slot | torch.iinfo(itype).min)).amin(1)  # (S, N)
+        q = (signed.abs() * _FIXED_UNITS_PER_MM).to(itype)
+        key = ((q & ~low) ^ _SLOT_KEYS[itype][:k, None].to(c.device)).amin(1)  # (S, N)
     else:
+        slot = torch.arange(k, dtype=itype, device=c.device)[:, None]
         key = ((signed.view(itype) & (torch.iinfo(itype).max ^ low)) | slot).amin(1)  # (S, N)
     return (key & low).long()
 
