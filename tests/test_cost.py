@@ -1,4 +1,5 @@
 import copy
+import platform
 
 import pytest
 import torch
@@ -20,6 +21,16 @@ def test_point_term_zero_on_sphere_surfaces():
     assert torch.allclose(point_residuals(off, centers, radii)[0], torch.tensor([10.0, 5.0]), atol=1e-3)
 
 
+def _use_keys(fixed_point, monkeypatch):
+    """Either key on any x86 machine (the library picks fixed point on AVX-512 only).  The fixed-point key
+    relies on x86's float-to-int conversion of NaN and overflow (0x80000000); ARM's saturates instead."""
+    import torchhand.cost
+
+    if fixed_point and platform.machine().lower() not in ("x86_64", "amd64"):
+        pytest.skip("the fixed-point keys rely on x86's float-to-int conversion")
+    monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
+
+
 @pytest.mark.parametrize("fixed_point", [False, True], ids=["bitcast keys", "fixed-point keys"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
 def test_nearest_sphere_keys_pick_the_nearest_surface(dtype, fixed_point, monkeypatch):
@@ -28,9 +39,7 @@ def test_nearest_sphere_keys_pick_the_nearest_surface(dtype, fixed_point, monkey
     by more than the keys' tie resolution (a relative 2^-17 in float32, or 2^-14 mm, plus float32's rounding
     of the distances; measured differences above it are real, not rounding), the lowest index among exact
     ties, a valid index when a centre is NaN (never the NaN sphere)."""
-    import torchhand.cost
-
-    monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
+    _use_keys(fixed_point, monkeypatch)
     g = torch.Generator().manual_seed(0)
     pts = torch.randn(512, 3, generator=g, dtype=torch.float64) * 60
     cen = torch.randn(4, 48, 3, generator=g, dtype=torch.float64) * 60
@@ -51,15 +60,12 @@ def test_nearest_sphere_keys_pick_the_nearest_surface(dtype, fixed_point, monkey
     assert ((idx >= 0) & (idx < 48)).all()
 
 
-
 @pytest.mark.parametrize("fixed_point", [False, True], ids=["bitcast keys", "fixed-point keys"])
 def test_nearest_sphere_keys_far_from_every_sphere(fixed_point, monkeypatch):
     """Beyond 2048 mm (float32) the fixed-point keys saturate: every sphere ties and the lowest index wins,
     a NaN sphere among them (the documented limit; the bitcast keys still rank them).  Below it a NaN sphere
     never wins, however far the finite ones are."""
-    import torchhand.cost
-
-    monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
+    _use_keys(fixed_point, monkeypatch)
     cen = torch.zeros(1, 4, 3)
     cen[0, :, 0] = torch.tensor([4000.0, 3000.0, 2500.0, 2040.0])
     rad = torch.zeros(4)
@@ -71,6 +77,7 @@ def test_nearest_sphere_keys_far_from_every_sphere(fixed_point, monkeypatch):
     assert nearest_sphere(pts, cen, rad).item() == (0 if fixed_point else 3)
     cen[0, 3, 0] = 2000.0
     assert nearest_sphere(pts, cen, rad).item() == 3
+
 
 def test_silhouette_term_cases():
     cam = Camera(100.0, 100.0, 10.0, 10.0, 21, 21)

@@ -79,8 +79,8 @@ _SLOT_KEYS = {t: torch.arange(1 << _KEY_BITS, dtype=t) | torch.iinfo(t).min for 
 def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
     """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) -> (S, N) long, the index of
     the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, or 2^-14 mm on
-    AVX-512, where surfaces 2048 mm away or more all tie in float32: see the keys above).  Not differentiated: a
-    correspondence."""
+    AVX-512, where surfaces 2048 mm away or more all tie in float32: see the keys above).  Not
+    differentiated: a correspondence."""
     k = centers_t.shape[1]
     if k > 1 << _KEY_BITS:
         raise ValueError(f"nearest_sphere supports at most {1 << _KEY_BITS} spheres, got {k}")

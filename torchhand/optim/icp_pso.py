@@ -313,15 +313,15 @@ _LOOP = "scan"
 #   in range by construction: sphere slots are masked to 6 bits and clamped, map lookups are clamped as
 #   integers (cost.py), the rest are constant tables.
 # - cpp.min_chunk_size 512 (inductor's default, set so that a change of default shows): a loop nest is split
-#   across threads when it has at least this many elements per thread.  Earlier, while the frame was several
-#   compiled calls with a parallel region each, 65536 won (six runs each: 51.3 -> 43.0 ms per frame): only
-#   the nearest-sphere table was parallel.  Since one ICP step is one kernel with one parallel region
-#   (realize_reads_threshold below), a small loop inside it costs the same barrier as an `omp for` as it
-#   does as an `omp single`, so 512 splits the silhouette, collision and Gauss-Newton sums and the forward
-#   kinematics between the threads instead of leaving one waiting.  Paired in one run on the Intel Xeon
+#   across threads when it has at least this many elements per thread.  In session 4, while the frame was
+#   several compiled calls with a parallel region each, 65536 won (six runs each: 51.3 -> 43.0 ms per
+#   frame): only the nearest-sphere table was parallel.  Since one ICP step is one kernel with one
+#   parallel region (realize_reads_threshold below), a small loop inside it costs the same barrier as an
+#   `omp for` as it does as an `omp single`, so 512 splits the silhouette, collision and Gauss-Newton sums
+#   and the forward kinematics between the threads instead of leaving one waiting.  Paired in one run on the Intel Xeon
 #   (AVX-512; 80-100 blocks of 3 calls, the same best cost): 0.955 / 0.966 / 0.936 of 65536's time; 1024
-#   and 4096 gave 1.017 / 1.008 (the silhouette stays serial), 256 0.961, 128 0.982 (benchmarks/README.md,
-#   Session 24).  Not measured on AVX2.
+#   and 4096 gave 1.017 / 1.008 (the silhouette stays serial; 1.022 / 1.112 on the AMD machine in session
+#   20), 256 0.961, 128 0.982 (benchmarks/README.md, Session 24).  512 not measured on AVX2.
 # - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
 #   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
 #   marked, so every process compiled the frame anew (60-99 s on the AMD machine).  Marked, a later
