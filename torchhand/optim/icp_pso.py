@@ -341,9 +341,17 @@ _LOOP = "scan"
 #   frame, fast.yaml's 0.89, realtime.yaml's 0.99.  It is a narrow optimum: 6 and 7 gave 1.00, 10 to 16
 #   gave 1.12-1.14 (the residual is then recomputed in the sums too).
 #   `python benchmarks/ablate_cost_terms.py --only realize` measures it against the default.
+# - cpp.simdlen 256 on AVX-512 machines (inductor's default there: 512-bit vectors): 256-bit code, as on AVX2.
+#   On the Intel Xeon of sessions 23-24 the frame's loops are bound by the vector ports, and 512-bit
+#   instructions issue on two ports where 256-bit ones issue on three; the gathers are per lane either way.
+#   Paired (100 blocks of 3 calls, the same best cost): 0.916 of the 512-bit frame's time, 0.904 with the
+#   bitcast keys instead of the fixed-point ones (cost.py keeps fixed point on AVX-512 machines, where
+#   torch.compile of user code emits 512-bit vectors; benchmarks/README.md, Session 24).  Only on AVX-512:
+#   elsewhere 256 may match no vector ISA (ARM), and inductor would fall back to scalar code.
 _CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
 _OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 512,
-                  "realize_reads_threshold": 8, "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS}
+                  "realize_reads_threshold": 8, "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS,
+                  **({"cpp.simdlen": 256} if torch.backends.cpu.get_cpu_capability() == "AVX512" else {})}
 
 
 def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
