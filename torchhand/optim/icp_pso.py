@@ -318,10 +318,11 @@ _LOOP = "scan"
 #   frame): only the nearest-sphere table was parallel.  Since one ICP step is one kernel with one
 #   parallel region (realize_reads_threshold below), a small loop inside it costs the same barrier as an
 #   `omp for` as it does as an `omp single`, so 512 splits the silhouette, collision and Gauss-Newton sums
-#   and the forward kinematics between the threads instead of leaving one waiting.  Paired in one run on the Intel Xeon
-#   (AVX-512; 80-100 blocks of 3 calls, the same best cost): 0.955 / 0.966 / 0.936 of 65536's time; 1024
-#   and 4096 gave 1.017 / 1.008 (the silhouette stays serial; 1.022 / 1.112 on the AMD machine in session
-#   20), 256 0.961, 128 0.982 (benchmarks/README.md, Session 24).  512 not measured on AVX2.
+#   and the forward kinematics between the threads instead of leaving one waiting.  Paired on the Intel
+#   Xeon (AVX-512; 80-100 blocks of 3 calls, the same best cost): 0.955 / 0.966 / 0.936 of 65536's time;
+#   1024 and 4096 gave 1.017 / 1.008 (the silhouette stays serial; 1.022 / 1.112 on the AMD machine in
+#   session 20), 256 0.961, 128 0.982; on 256-bit code (ATEN_CPU_CAPABILITY=avx2) 0.919
+#   (benchmarks/README.md, Session 24).  Not measured on AVX2 hardware.
 # - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
 #   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
 #   marked, so every process compiled the frame anew (60-99 s on the AMD machine).  Marked, a later
@@ -341,8 +342,8 @@ _LOOP = "scan"
 #   frame, fast.yaml's 0.89, realtime.yaml's 0.99.  It is a narrow optimum: 6 and 7 gave 1.00, 10 to 16
 #   gave 1.12-1.14 (the residual is then recomputed in the sums too).
 #   `python benchmarks/ablate_cost_terms.py --only realize` measures it against the default.
-# - cpp.simdlen 256 on AVX-512 machines (inductor's default there: 512-bit vectors): 256-bit code, as on AVX2.
-#   On the Intel Xeon of sessions 23-24 the frame's loops are bound by the vector ports, and 512-bit
+# - cpp.simdlen 256 on AVX-512 machines (inductor's default there: 512-bit vectors): 256-bit code, as on
+#   AVX2.  On the Intel Xeon of sessions 23-24 the frame's loops are bound by the vector ports, and 512-bit
 #   instructions issue on two ports where 256-bit ones issue on three; the gathers are per lane either way.
 #   Paired (100 blocks of 3 calls, the same best cost): 0.916 of the 512-bit frame's time, 0.904 with the
 #   bitcast keys instead of the fixed-point ones (cost.py keeps fixed point on AVX-512 machines, where
