@@ -5,8 +5,9 @@ import pytest
 import torch
 
 from torchhand.baselines.sphere_render import render_spheres
+import torchhand.cost
 from torchhand.cost import (Cost, ObservationTensors, collision_pairs, collision_residuals, nearest_sphere,
-                            point_residuals, silhouette_residuals)
+                            nearest_sphere_t, point_residuals, residual_terms_t, silhouette_residuals)
 from torchhand.eval.perturb import LEVELS, perturb_to_level
 from torchhand.sensing.camera import Camera
 from torchhand.sensing.observation import observe
@@ -24,8 +25,6 @@ def test_point_term_zero_on_sphere_surfaces():
 def _use_keys(fixed_point, monkeypatch):
     """Either key on any x86 machine (the library picks fixed point on AVX-512 only).  The fixed-point key
     relies on x86's float-to-int conversion of NaN and overflow (0x80000000); ARM's saturates instead."""
-    import torchhand.cost
-
     if fixed_point and platform.machine().lower() not in ("x86_64", "amd64"):
         pytest.skip("the fixed-point keys rely on x86's float-to-int conversion")
     monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
@@ -77,6 +76,26 @@ def test_nearest_sphere_keys_far_from_every_sphere(fixed_point, monkeypatch):
     assert nearest_sphere(pts, cen, rad).item() == (0 if fixed_point else 3)
     cen[0, 3, 0] = 2000.0
     assert nearest_sphere(pts, cen, rad).item() == 3
+
+
+@pytest.mark.parametrize("default", [False, True], ids=["bitcast default", "fixed-point default"])
+def test_the_key_argument_overrides_the_default_down_to_the_residuals(default, monkeypatch):
+    """``fixed_point`` picks the key whatever the machine's default (the optimizer asks for the one that suits
+    its compiled code's vector width), and residual_terms_t passes it on: beyond 2048 mm the keys choose
+    different spheres (4000 mm vs 2100 mm away), and so different point residuals."""
+    _use_keys(True, monkeypatch)
+    monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", default)
+    cen_t = torch.zeros(3, 4, 1)
+    cen_t[0, :, 0] = torch.tensor([4000.0, 3000.0, 2500.0, 2100.0])
+    rad, pts_t = torch.zeros(4), torch.zeros(3, 1)
+    assert nearest_sphere_t(pts_t, cen_t, rad, fixed_point=True).item() == 0
+    assert nearest_sphere_t(pts_t, cen_t, rad, fixed_point=False).item() == 3
+    assert nearest_sphere_t(pts_t, cen_t, rad).item() == (0 if default else 3)
+    depth, dist = torch.zeros(8, 8), torch.zeros(8, 8)
+    args = (cen_t, rad, pts_t, depth, dist, torch.tensor([100.0, 100.0, 4.0, 4.0]), torch.ones(3),
+            torch.zeros(0, 2, dtype=torch.long))
+    for fixed_point, mm in ((True, 4000.0), (False, 2100.0)):
+        assert residual_terms_t(*args, fixed_point=fixed_point)[0].item() == pytest.approx(mm)
 
 
 def test_silhouette_term_cases():

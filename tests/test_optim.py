@@ -160,6 +160,42 @@ def test_same_seed_same_result(model, frames):
     assert torch.equal(a.best, b.best) and not torch.equal(a.best, c.best)
 
 
+def test_the_frame_key_follows_the_compiled_vector_width(model, frames, monkeypatch):
+    """The nearest-sphere key suits the width of the code that computes it (cost.py): the bitcast key for
+    256-bit code (the shipped options, on any machine), fixed point for 512-bit (AVX-512 without
+    ``cpp.simdlen``), the cost's default eagerly; and every table of the frame (the ICP steps' and the
+    generation's evaluation) is built with the key chosen."""
+    from torchhand import cost
+    from torchhand.optim import icp_pso
+
+    assert icp_pso._fixed_point_keys(True) is False and icp_pso._fixed_point_keys(False) is None
+    monkeypatch.setattr(icp_pso, "AVX512", True)
+    monkeypatch.setitem(icp_pso._OPTIONS, "cpp.simdlen", 256)
+    assert icp_pso._fixed_point_keys(True) is False
+    monkeypatch.delitem(icp_pso._OPTIONS, "cpp.simdlen")
+    assert icp_pso._fixed_point_keys(True) is True
+    monkeypatch.setattr(icp_pso, "AVX512", False)
+    assert icp_pso._fixed_point_keys(True) is False
+
+    seen, table = [], cost.nearest_sphere_t
+
+    def spy(*args, **kwargs):
+        seen.append(args[3] if len(args) > 3 else kwargs.get("fixed_point"))
+        return table(*args, **kwargs)
+
+    monkeypatch.setattr(cost, "nearest_sphere_t", spy)
+    monkeypatch.setattr(icp_pso, "nearest_sphere_t", spy)
+    monkeypatch.setattr(icp_pso, "_fixed_point_keys", lambda compiled: "asked")  # what the frame passes on
+    theta, obs = frames[0]
+    init = init_particles(model, theta, 4, torch.Generator().manual_seed(0))
+    for extra in ({}, {"refresh_every": 5}):
+        seen.clear()
+        icp_pso._COMPILED.clear()
+        Optimizer(model, OptimConfig(generations=1, particles=4, **extra))(obs, init, torch.Generator().manual_seed(1))
+        assert len(seen) >= 2 and set(seen) == {"asked"}
+    icp_pso._COMPILED.clear()
+
+
 # the subset step (configs/accurate.yaml) and the ICP baseline (~40-50 s of compiling each) run with
 # `pytest -m slow`: the default run stays within its ~10-minute budget
 @pytest.mark.parametrize("method,extra", [("icp-pso", {}), pytest.param("icp", {}, marks=pytest.mark.slow), ("pso", {}),

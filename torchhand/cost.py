@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import torch
 
+from .isa import AVX512
 from .model.hand import HandModel
 from .model.layout import ADJACENT_FINGERS, FINGERS
 from .sensing.observation import Observation
@@ -69,17 +70,25 @@ class CostTerms(NamedTuple):
 # instead of broadcast from the loop counter, the paper's frame 0.97x paired (Session 24).  On AVX2 the
 # store is one 32-byte vector (its reload forwards; session 21's profile found that loop bound by the square
 # root), and session 17's measurement stands.
+#
+# So the key follows the width of the code that computes it, not the machine: fixed point is the default on
+# AVX-512 machines, where torch.compile of user code with default options emits 512-bit vectors, but
+# torchhand's own compiled optimizer emits 256-bit vectors there too (``optim.icp_pso._OPTIONS``) and asks
+# for the bitcast key (``fixed_point=False``): the paper's frame 0.974x paired (Session 25).  Eagerly the two
+# keys cost the same (ATen kernels; 2.8-3.9 ms for a 256 x 48 x 32 table either way).
 _KEY_BITS = 6
 _INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
-_FIXED_POINT_KEYS = torch.backends.cpu.get_cpu_capability() == "AVX512"
+_FIXED_POINT_KEYS = AVX512
 _FIXED_UNITS_PER_MM = 2.0 ** 20
 _SLOT_KEYS = {t: torch.arange(1 << _KEY_BITS, dtype=t) | torch.iinfo(t).min for t in _INT_OF.values()}
 
 
-def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
+def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor,
+                     fixed_point: bool | None = None) -> torch.Tensor:
     """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) -> (S, N) long, the index of
-    the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, or 2^-14 mm on
-    AVX-512, where surfaces 2048 mm away or more all tie in float32: see the keys above).  Not
+    the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, or 2^-14 mm with the
+    fixed-point key, where surfaces 2048 mm away or more all tie in float32: see the keys above).
+    fixed_point: which key (default: fixed point on AVX-512 machines, for 512-bit compiled code).  Not
     differentiated: a correspondence."""
     k = centers_t.shape[1]
     if k > 1 << _KEY_BITS:
@@ -92,7 +101,7 @@ def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: tor
     d2 = (px - c[0]) ** 2 + (py - c[1]) ** 2 + (pz - c[2]) ** 2  # (S, K, N)
     signed = d2.sqrt() - radii.to(c.dtype)[:, None]
     low = (1 << _KEY_BITS) - 1
-    if _FIXED_POINT_KEYS:
+    if _FIXED_POINT_KEYS if fixed_point is None else fixed_point:
         q = (signed.abs() * _FIXED_UNITS_PER_MM).to(itype)
         key = ((q & ~low) ^ _SLOT_KEYS[itype][:k, None].to(c.device)).amin(1)  # (S, N)
     else:
@@ -109,11 +118,12 @@ def nearest_sphere(points: torch.Tensor, centers: torch.Tensor, radii: torch.Ten
 
 
 def point_residuals_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor,
-                      idx: torch.Tensor | None = None) -> torch.Tensor:
+                      idx: torch.Tensor | None = None, fixed_point: bool | None = None) -> torch.Tensor:
     """``point_residuals`` particles last: points_t (3, S), centers_t (3, K, N) -> (S, N) mm.
-    idx (S, N): given correspondences (default: the nearest spheres of these centres)."""
+    idx (S, N): given correspondences (default: the nearest spheres of these centres, ranked by the
+    ``fixed_point`` key or not: ``nearest_sphere_t``)."""
     if idx is None:
-        idx = nearest_sphere_t(points_t, centers_t, radii)
+        idx = nearest_sphere_t(points_t, centers_t, radii, fixed_point)
     s, n = idx.shape
     sel = torch.gather(centers_t, 1, idx[None].expand(3, s, n))  # (3, S, N)
     d2 = ((points_t[:, :, None] - sel) ** 2).sum(0)
@@ -231,13 +241,14 @@ def residuals_from_centers(centers: torch.Tensor, radii: torch.Tensor, obs: Obse
 
 def residual_terms_t(centers_t: torch.Tensor, radii: torch.Tensor, points_t: torch.Tensor, depth: torch.Tensor,
                      dist_mm: torch.Tensor, intrinsics: torch.Tensor, sqrt_w: torch.Tensor, pairs: torch.Tensor,
-                     idx: torch.Tensor | None = None):
+                     idx: torch.Tensor | None = None, fixed_point: bool | None = None):
     """The hot path's form of the residuals, particles last: centers_t (3, 48, N), points_t (3, S)
     -> (point (S, N), silhouette (48, N), collision (P, N)), weighted.  Kept as three tensors (no
     concatenation) so that a compiled caller reduces each where it is produced.  idx (S, N): fixed
-    point-to-sphere correspondences (default: recomputed from ``centers_t``)."""
+    point-to-sphere correspondences (default: recomputed from ``centers_t`` with the ``fixed_point``
+    key or not: ``nearest_sphere_t``)."""
     return (
-        sqrt_w[0] * point_residuals_t(points_t, centers_t, radii, idx),
+        sqrt_w[0] * point_residuals_t(points_t, centers_t, radii, idx, fixed_point),
         sqrt_w[1] * silhouette_residuals_t(centers_t, depth, dist_mm, intrinsics),
         sqrt_w[2] * collision_residuals_t(centers_t, radii, pairs),
     )

@@ -18,6 +18,7 @@ from typing import NamedTuple
 import torch
 
 from ..cost import CostConfig, ObservationTensors, collision_pairs, nearest_sphere_t, residual_terms_t
+from ..isa import AVX512
 from ..model.hand import FKConstants, HandModel, fk_channels
 from ..model.layout import NUM_DOF, TRANSLATION
 from .icp import gauss_newton_step_t, gauss_newton_subset_step_t
@@ -160,13 +161,24 @@ def _unpack(p: _Packed) -> tuple:
     return _Frame(pts, p.depth, p.dist_mm, intr), _Constants(*rest[:-nf], FKConstants(*rest[-nf:]))
 
 
-def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None, joints: bool = True):
+def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None, joints: bool = True,
+                  fixed_point: bool | None = None):
     """Residual terms (point (S, N), silhouette (48, N), collision (P, N)) and joints_t (3, 21, N) at t (26, N)
-    (None if not ``joints``); idx (S, N): fixed correspondences (default: nearest spheres)."""
+    (None if not ``joints``); idx (S, N): fixed correspondences (default: nearest spheres, ranked by the
+    ``fixed_point`` key or not: ``_fixed_point_keys``)."""
     centers_t, joints_t = fk_channels(t, const.fk, scale, joints)
     r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
-                         const.sqrt_w, const.pairs, idx)
+                         const.sqrt_w, const.pairs, idx, fixed_point)
     return r, joints_t
+
+
+def _fixed_point_keys(compiled: bool) -> bool | None:
+    """The nearest-sphere key for code compiled with ``_OPTIONS`` now (read when a frame or evaluation is
+    built, before it is traced): fixed point where inductor emits 512-bit vectors, the bitcast key where it
+    emits 256-bit ones (cost.py's keys); None (the cost's default) for eager code."""
+    if not compiled:
+        return None
+    return AVX512 and _OPTIONS.get("cpp.simdlen", 512) > 256
 
 
 def _compile(fn):
@@ -187,27 +199,28 @@ def _make_steps(scale: float, cfg: OptimConfig):
     ``finish`` (evaluate, update bests, k-means, PSO move).  State is particles last: x, v, pbest_x (26, N)."""
     k, move = cfg.k, cfg.method != "icp"
     kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
+    fixed = _fixed_point_keys(cfg.compile)
 
     def nearest(t, fr: _Frame, const: _Constants):
         centers_t, _ = fk_channels(t.detach(), const.fk, scale, joints=False)
-        return nearest_sphere_t(fr.points_t, centers_t, const.radii)
+        return nearest_sphere_t(fr.points_t, centers_t, const.radii, fixed)
 
     def icp_step(x, pbest_x, pbest_e, param, fr: _Frame, const: _Constants, idx=None):
         """idx (S, N): correspondences to use (default: found at x).  With stale ones e_in is an upper
         bound of the energy at x (the nearest sphere minimises each point's residual)."""
         if subset == 1:
-            fn = lambda t: _energy_terms(t, fr, const, scale, idx, joints=False)[0]
+            fn = lambda t: _energy_terms(t, fr, const, scale, idx, joints=False, fixed_point=fixed)[0]
             x_new, e_in = gauss_newton_step_t(fn, x, param, const.max_step, const.lower, const.upper)
         else:
             x_new, e_in = gauss_newton_subset_step_t(
-                lambda t, i: _energy_terms(t, fr, const, scale, i, joints=False)[0],
+                lambda t, i: _energy_terms(t, fr, const, scale, i, joints=False, fixed_point=fixed)[0],
                 (lambda t: nearest(t, fr, const)) if idx is None else (lambda t: idx), x, param,
                 const.max_step, const.lower, const.upper)
         better = e_in < pbest_e
         return x_new, torch.where(better, x, pbest_x), torch.where(better, e_in, pbest_e)
 
     def finish(x, v, pbest_x, pbest_e, r1, r2, fr: _Frame, const: _Constants):
-        r, joints_t = _energy_terms(x, fr, const, scale)
+        r, joints_t = _energy_terms(x, fr, const, scale, fixed_point=fixed)
         e = sum((a * a).sum(0) for a in r)
         better = e < pbest_e
         pbest_x = torch.where(better, x, pbest_x)
@@ -346,13 +359,14 @@ _LOOP = "scan"
 #   AVX2.  On the Intel Xeon of sessions 23-24 the frame's loops are bound by the vector ports, and 512-bit
 #   instructions issue on two ports where 256-bit ones issue on three; the gathers are per lane either way.
 #   Paired (100 blocks of 3 calls, the same best cost): 0.916 of the 512-bit frame's time, 0.904 with the
-#   bitcast keys instead of the fixed-point ones (cost.py keeps fixed point on AVX-512 machines, where
-#   torch.compile of user code emits 512-bit vectors; benchmarks/README.md, Session 24).  Only on AVX-512:
-#   elsewhere 256 may match no vector ISA (ARM), and inductor would fall back to scalar code.
+#   bitcast keys instead of the fixed-point ones (benchmarks/README.md, Session 24).  Only on AVX-512:
+#   elsewhere 256 may match no vector ISA (ARM), and inductor would fall back to scalar code.  The
+#   nearest-sphere key follows the width (``_fixed_point_keys``): the bitcast one at 256 bits, 0.974 of the
+#   fixed-point one's time, paired, the same best cost (Session 25), fixed point should the option go.
 _CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
 _OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 512,
                   "realize_reads_threshold": 8, "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS,
-                  **({"cpp.simdlen": 256} if torch.backends.cpu.get_cpu_capability() == "AVX512" else {})}
+                  **({"cpp.simdlen": 256} if AVX512 else {})}
 
 
 def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
@@ -387,8 +401,10 @@ def _evaluate_fn(scale: float, compiled: bool, shape: tuple):
     key = ("evaluate", scale, shape if compiled else None)
     fn = _COMPILED.get(key)
     if fn is None:
+        fixed = _fixed_point_keys(compiled)
+
         def evaluate(theta_t, fr: _Frame, const: _Constants):
-            r, joints_t = _energy_terms(theta_t, fr, const, scale)
+            r, joints_t = _energy_terms(theta_t, fr, const, scale, fixed_point=fixed)
             return torch.stack([(a * a).sum(0) for a in r]), joints_t
         fn = _compile(evaluate) if compiled else evaluate
         _COMPILED[key] = fn
