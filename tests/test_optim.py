@@ -161,21 +161,21 @@ def test_same_seed_same_result(model, frames):
 
 
 def test_the_frame_key_follows_the_compiled_vector_width(model, frames, monkeypatch):
-    """The nearest-sphere key suits the width of the code that computes it (cost.py): the bitcast key for
-    256-bit code (the shipped options, on any machine), fixed point for 512-bit (AVX-512 without
-    ``cpp.simdlen``), the cost's default eagerly; and every table of the frame (the ICP steps' and the
-    generation's evaluation) is built with the key chosen."""
+    """The nearest-sphere key suits the width of the compiled code (cost.py): the bitcast key for 256-bit
+    code (the shipped options, on any machine), fixed point for 512-bit (AVX-512 without ``cpp.simdlen``);
+    and every table of the frame, eager too (the ICP steps' and the generation's evaluation), is built with
+    the key chosen."""
     from torchhand import cost
     from torchhand.optim import icp_pso
 
-    assert icp_pso._fixed_point_keys(True) is False and icp_pso._fixed_point_keys(False) is None
+    assert icp_pso._fixed_point_keys() is False
     monkeypatch.setattr(icp_pso, "AVX512", True)
     monkeypatch.setitem(icp_pso._OPTIONS, "cpp.simdlen", 256)
-    assert icp_pso._fixed_point_keys(True) is False
+    assert icp_pso._fixed_point_keys() is False
     monkeypatch.delitem(icp_pso._OPTIONS, "cpp.simdlen")
-    assert icp_pso._fixed_point_keys(True) is True
+    assert icp_pso._fixed_point_keys() is True
     monkeypatch.setattr(icp_pso, "AVX512", False)
-    assert icp_pso._fixed_point_keys(True) is False
+    assert icp_pso._fixed_point_keys() is False
 
     seen, table = [], cost.nearest_sphere_t
 
@@ -185,7 +185,7 @@ def test_the_frame_key_follows_the_compiled_vector_width(model, frames, monkeypa
 
     monkeypatch.setattr(cost, "nearest_sphere_t", spy)
     monkeypatch.setattr(icp_pso, "nearest_sphere_t", spy)
-    monkeypatch.setattr(icp_pso, "_fixed_point_keys", lambda compiled: "asked")  # what the frame passes on
+    monkeypatch.setattr(icp_pso, "_fixed_point_keys", lambda: "asked")  # what the frame passes on
     theta, obs = frames[0]
     init = init_particles(model, theta, 4, torch.Generator().manual_seed(0))
     for extra in ({}, {"refresh_every": 5}):

@@ -172,12 +172,11 @@ def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None, join
     return r, joints_t
 
 
-def _fixed_point_keys(compiled: bool) -> bool | None:
-    """The nearest-sphere key for code compiled with ``_OPTIONS`` now (read when a frame or evaluation is
-    built, before it is traced): fixed point where inductor emits 512-bit vectors, the bitcast key where it
-    emits 256-bit ones (cost.py's keys); None (the cost's default) for eager code."""
-    if not compiled:
-        return None
+def _fixed_point_keys() -> bool:
+    """The nearest-sphere key of every frame and evaluation, read when one is built (before it is traced):
+    the key that suits code compiled with ``_OPTIONS`` now, fixed point where inductor emits 512-bit vectors,
+    the bitcast key where it emits 256-bit ones (cost.py's keys).  Eager code takes the same key: there the
+    two cost the same, and one key keeps the eager and compiled optimizers apart by float rounding only."""
     return AVX512 and _OPTIONS.get("cpp.simdlen", 512) > 256
 
 
@@ -199,7 +198,7 @@ def _make_steps(scale: float, cfg: OptimConfig):
     ``finish`` (evaluate, update bests, k-means, PSO move).  State is particles last: x, v, pbest_x (26, N)."""
     k, move = cfg.k, cfg.method != "icp"
     kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
-    fixed = _fixed_point_keys(cfg.compile)
+    fixed = _fixed_point_keys()
 
     def nearest(t, fr: _Frame, const: _Constants):
         centers_t, _ = fk_channels(t.detach(), const.fk, scale, joints=False)
@@ -401,7 +400,7 @@ def _evaluate_fn(scale: float, compiled: bool, shape: tuple):
     key = ("evaluate", scale, shape if compiled else None)
     fn = _COMPILED.get(key)
     if fn is None:
-        fixed = _fixed_point_keys(compiled)
+        fixed = _fixed_point_keys()
 
         def evaluate(theta_t, fr: _Frame, const: _Constants):
             r, joints_t = _energy_terms(theta_t, fr, const, scale, fixed_point=fixed)
