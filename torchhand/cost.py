@@ -75,7 +75,8 @@ class CostTerms(NamedTuple):
 # AVX-512 machines, where torch.compile of user code with default options emits 512-bit vectors, but
 # torchhand's own compiled optimizer emits 256-bit vectors there too (``optim.icp_pso._OPTIONS``) and asks
 # for the bitcast key (``fixed_point=False``): the paper's frame 0.974x paired (Session 25).  Eagerly the two
-# keys cost the same (ATen kernels; 2.8-3.9 ms for a 256 x 48 x 32 table either way).
+# keys cost the same (ATen kernels; 2.8-3.9 ms for a 256 x 48 x 32 table either way), and the optimizer's
+# eager frame asks for the compiled one's key, so that the two differ by float rounding only.
 _KEY_BITS = 6
 _INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
 _FIXED_POINT_KEYS = AVX512
