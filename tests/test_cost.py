@@ -23,8 +23,9 @@ def test_point_term_zero_on_sphere_surfaces():
 
 
 def _use_keys(fixed_point, monkeypatch):
-    """Either key on any x86 machine (the library picks fixed point on AVX-512 only).  The fixed-point key
-    relies on x86's float-to-int conversion of NaN and overflow (0x80000000); ARM's saturates instead."""
+    """Either key as the default on any x86 machine (the cost's own default: fixed point on AVX-512 only).
+    The fixed-point key relies on x86's float-to-int conversion of NaN and overflow (0x80000000); ARM's
+    saturates instead."""
     if fixed_point and platform.machine().lower() not in ("x86_64", "amd64"):
         pytest.skip("the fixed-point keys rely on x86's float-to-int conversion")
     monkeypatch.setattr(torchhand.cost, "_FIXED_POINT_KEYS", fixed_point)
