@@ -161,11 +161,12 @@ def _unpack(p: _Packed) -> tuple:
     return _Frame(pts, p.depth, p.dist_mm, intr), _Constants(*rest[:-nf], FKConstants(*rest[-nf:]))
 
 
-def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None, joints: bool = True,
-                  fixed_point: bool | None = None):
+def _energy_terms(t, fr: _Frame, const: _Constants, scale: float, idx=None, joints: bool = True, *,
+                  fixed_point: bool):
     """Residual terms (point (S, N), silhouette (48, N), collision (P, N)) and joints_t (3, 21, N) at t (26, N)
     (None if not ``joints``); idx (S, N): fixed correspondences (default: nearest spheres, ranked by the
-    ``fixed_point`` key or not: ``_fixed_point_keys``)."""
+    ``fixed_point`` key or not, required so that no caller falls back to the machine's default instead of
+    ``_fixed_point_keys()``)."""
     centers_t, joints_t = fk_channels(t, const.fk, scale, joints)
     r = residual_terms_t(centers_t, const.radii, fr.points_t, fr.depth, fr.dist_mm, fr.intrinsics,
                          const.sqrt_w, const.pairs, idx, fixed_point)
