@@ -11,6 +11,7 @@ and detection re-initialises the tracker when the hand is back.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -33,13 +34,18 @@ STATUSES = ("tracking", "reinitialized", "lost", "empty")
 
 
 def wrist_cut_plane(model: HandModel, pose: torch.Tensor, offset_mm: float):
-    """(normal, point) of the plane ``offset_mm`` (scale 1) past the wrist of ``pose`` (26,), normal toward
-    the forearm, for ``observe(cut=...)``: what a wristband does, placed from a known pose."""
-    from .model.hand import euler_xyz_to_matrix
+    """(normal, point) float32 (3,) of the plane ``offset_mm`` (scale 1) past the wrist of ``pose`` (26,),
+    normal toward the forearm, for ``observe(cut=...)``: what a wristband does, placed from a known pose.
 
-    axis = euler_xyz_to_matrix(pose[None, 3:6])[0][:, 1]  # palm y: from the fingers toward the wrist
-    point = pose[:3] + axis * offset_mm * model.scale
-    return axis.detach().numpy(), point.detach().numpy()
+    The normal is the palm's y axis (from the fingers toward the wrist), the second column of
+    ``euler_xyz_to_matrix``'s R = Rx(a) Ry(b) Rz(c), written out in Python floats: once per frame,
+    inside the preprocessing stage, the ~30 small torch calls of the matrix took 65 us, this 4.5 us."""
+    tx, ty, tz, a, b, c = torch.as_tensor(pose)[:6].tolist()
+    ca, sa, cb, sb, cc, sc = math.cos(a), math.sin(a), math.cos(b), math.sin(b), math.cos(c), math.sin(c)
+    axis = (-cb * sc, ca * cc - sa * sb * sc, sa * cc + ca * sb * sc)
+    k = offset_mm * model.scale
+    return (np.array(axis, np.float32),
+            np.array([tx + axis[0] * k, ty + axis[1] * k, tz + axis[2] * k], np.float32))
 
 
 def sphere_table_path(name: str | None):
