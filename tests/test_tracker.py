@@ -155,17 +155,19 @@ def test_seeds_take_undetected_fingers_from_the_last_pose(clip):
 
 def test_wrist_cut_plane_is_the_palms_y_axis_past_the_wrist(motion):
     """The plane's float arithmetic against the rotation matrix it writes out: the normal is R's second
-    column, the point the wrist moved along it by offset x scale.  Tolerances: float32 rounding of values
-    <= 1 (normal) and of coordinates of a few hundred mm (point, ulp 3e-5 mm)."""
+    column, the point the wrist moved along it by offset x scale, in float64 from the same float32 pose.
+    Tolerances: the float32 rounding of the outputs, values <= 1 (normal, half an ulp 6e-8) and coordinates
+    of a few hundred mm (point, half an ulp 3e-5 mm)."""
     from torchhand.model.hand import HandModel, euler_xyz_to_matrix
     from torchhand.tracker import wrist_cut_plane
 
     model = HandModel(scale=1.1)
     poses = torch.as_tensor(motion[::10], dtype=torch.float64)
     poses[:, 3:6] += torch.empty(len(poses), 3, dtype=torch.float64).uniform_(-3, 3, generator=torch.Generator().manual_seed(0))
-    for pose in poses:
-        normal, point = wrist_cut_plane(model, pose.float(), 15.0)
+    for pose in poses.float():
+        normal, point = wrist_cut_plane(model, pose, 15.0)
+        pose = pose.double()
         axis = euler_xyz_to_matrix(pose[None, 3:6])[0][:, 1]
         assert normal.dtype == point.dtype == np.float32 and normal.shape == point.shape == (3,)
-        np.testing.assert_allclose(normal, axis.numpy(), atol=2e-7)
+        np.testing.assert_allclose(normal, axis.numpy(), atol=1e-7)
         np.testing.assert_allclose(point, (pose[:3] + axis * 15.0 * 1.1).numpy(), atol=1e-4)
