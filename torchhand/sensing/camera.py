@@ -34,17 +34,33 @@ class Camera:
         return cls(476.0068, 476.0068, 313.6830, 242.7547, 640, 480)
 
     @classmethod
+    def primesense(cls) -> "Camera":
+        """A PrimeSense / Kinect v1-like depth camera at 640x480: fx = fy = 588, centre (320, 240) (the
+        commonly quoted factory values of the Carmine 1.09 / Kinect v1 depth stream, 575-595 px)."""
+        return cls(588.0, 588.0, 320.0, 240.0, 640, 480)
+
+    #: names :meth:`parse` accepts
+    PRESETS = ("msra", "sr305", "primesense")
+
+    def to_dict(self) -> dict:
+        """``dict(fx, fy, cx, cy, width, height)``, the inverse of ``Camera(**d)`` (e.g. for camera.json)."""
+        return dict(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy, width=self.width, height=self.height)
+
+    @classmethod
     def parse(cls, spec: "str | Camera | dict | None", width: int | None = None, height: int | None = None) -> "Camera":
-        """From 'msra', 'sr305', 'fx,fy,cx,cy' (size from width/height), a dict or a Camera."""
+        """From 'msra', 'sr305', 'primesense', 'fx,fy,cx,cy' (size from width/height), a dict or a Camera."""
         if spec is None or isinstance(spec, Camera):
             return spec or cls.msra()
         if isinstance(spec, dict):
             return cls(**spec)
-        if spec.lower() in ("msra", "sr305"):
+        if spec.lower() in cls.PRESETS:
             return getattr(cls, spec.lower())()
-        parts = [float(p) for p in spec.split(",")]
+        try:
+            parts = [float(p) for p in spec.split(",")]
+        except ValueError:
+            parts = []
         if len(parts) != 4:
-            raise ValueError(f"camera must be 'msra', 'sr305' or 'fx,fy,cx,cy', got {spec!r}")
+            raise ValueError(f"camera must be one of {cls.PRESETS} or 'fx,fy,cx,cy', got {spec!r}")
         if width is None or height is None:
             raise ValueError("a 'fx,fy,cx,cy' camera needs the image size")
         return cls(*parts, width=width, height=height)

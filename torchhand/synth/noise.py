@@ -12,7 +12,15 @@ Effects, applied in this order to a depth map in mm (0 = no depth):
 2. **edge dropout**: a pixel on either side of a discontinuity is lost (0) with probability
    ``edge_dropout_prob`` (missing pixels along silhouettes);
 3. **depth noise**: Gaussian, ``sigma = sigma_a + sigma_b * d^2`` (d in mm);
-4. **quantisation** to ``quant_step`` mm.
+4. **disparity quantisation** (structured light): depth comes from a disparity ``fb / d`` measured in
+   steps of ``disparity_step`` pixels (``fb`` = focal length x baseline, px mm), so the depth step grows
+   with depth squared, ``step(d) = disparity_step * d^2 / fb``;
+5. **quantisation** to ``quant_step`` mm (the output's depth unit);
+6. **holes**: ``hole_density`` holes per 10^4 pixels with depth, each a disc of radius uniform in
+   ``hole_radius`` pixels, lose their depth (specular spots, dark or grazing surfaces).
+
+``NoiseConfig.preset(name)`` gives the named sensor models ("structured-light", "time-of-flight"); every
+number there is documented in ``docs/synthetic-scenes.md`` with its source or measurement.
 """
 from __future__ import annotations
 
@@ -40,10 +48,42 @@ class NoiseConfig:
     flying_prob: float = 0.05
     flying_tail: float = 80.0
     edge_jump: float = 15.0
+    disparity_quant: bool = False
+    focal_baseline: float = 0.0
+    disparity_step: float = 0.125
+    holes: bool = False
+    hole_density: float = 0.0
+    hole_radius: tuple[float, float] = (1.0, 3.0)
 
     @classmethod
     def off(cls) -> "NoiseConfig":
         return cls(enabled=False)
+
+    @classmethod
+    def preset(cls, name: str) -> "NoiseConfig":
+        """'structured-light' (an SR305 / Kinect v1-like coded or structured light camera) or
+        'time-of-flight' (a Kinect v2 / pmd-like camera); see the module docstring."""
+        if name not in NOISE_PRESETS:
+            raise ValueError(f"noise preset must be one of {sorted(NOISE_PRESETS)}, got {name!r}")
+        return cls(**NOISE_PRESETS[name])
+
+    def depth_step(self, d):
+        """The quantisation step (mm) at depth d (mm): the disparity step's and the output unit's, larger."""
+        step = np.zeros_like(np.asarray(d, dtype=np.float64))
+        if self.disparity_quant and self.focal_baseline > 0:
+            step = self.disparity_step * np.asarray(d, dtype=np.float64) ** 2 / self.focal_baseline
+        return np.maximum(step, self.quant_step if self.quantize else 0.0)
+
+
+NOISE_PRESETS = {
+    "structured-light": dict(
+        sigma_a=0.5, sigma_b=0.0, quant_step=0.125, disparity_quant=True, focal_baseline=476.0 * 50.0,
+        disparity_step=0.125, edge_dropout_prob=0.5, flying_prob=0.03, holes=True, hole_density=2.0,
+        hole_radius=(1.0, 3.0)),
+    "time-of-flight": dict(
+        sigma_a=1.0, sigma_b=1.0e-6, quant_step=1.0, edge_dropout_prob=0.15, flying_prob=0.35,
+        flying_tail=150.0, holes=True, hole_density=0.5, hole_radius=(1.0, 2.0)),
+}
 
 
 def make_rng(seed=None) -> np.random.Generator:
@@ -114,7 +154,27 @@ def apply_noise(depth: np.ndarray, config: NoiseConfig | None = None, seed=None)
     if cfg.depth_noise:
         sigma = cfg.sigma_a + cfg.sigma_b * out ** 2
         out = np.where(valid, out + sigma * rng.standard_normal(out.shape), 0.0)
+    if cfg.disparity_quant and cfg.focal_baseline > 0 and cfg.disparity_step > 0:
+        with np.errstate(divide="ignore"):
+            disp = np.round(cfg.focal_baseline / out / cfg.disparity_step) * cfg.disparity_step
+            out = np.where(valid & (disp > 0), cfg.focal_baseline / np.where(disp > 0, disp, 1.0), 0.0)
     if cfg.quantize and cfg.quant_step > 0:
         out = np.where(valid, np.round(out / cfg.quant_step) * cfg.quant_step, 0.0)
+    if cfg.holes and cfg.hole_density > 0:
+        out = punch_holes(out, cfg.hole_density, cfg.hole_radius, rng)
     out[out < 0] = 0.0
     return out.astype(np.float32)
+
+
+def punch_holes(depth: np.ndarray, density: float, radius, rng: np.random.Generator) -> np.ndarray:
+    """Zero discs of radius U(radius) px centred on Poisson(density * valid / 1e4) random valid pixels."""
+    ys, xs = np.nonzero(depth > 0)
+    n = rng.poisson(density * len(ys) / 1e4) if len(ys) else 0
+    if n == 0:
+        return depth
+    pick = rng.integers(0, len(ys), n)
+    r = rng.uniform(float(radius[0]), float(radius[1]), n)
+    mask = np.zeros(depth.shape, dtype=np.uint8)
+    for y, x, rr in zip(ys[pick], xs[pick], r):  # n is a few dozen per frame
+        cv2.circle(mask, (int(x), int(y)), int(round(rr)), 1, thickness=-1)
+    return np.where(mask > 0, 0.0, depth)
