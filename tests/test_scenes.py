@@ -135,3 +135,123 @@ def test_primesense_camera():
     assert Camera(**c.to_dict()) == c
     with pytest.raises(ValueError, match="primesense"):
         Camera.parse("kinect2")
+
+
+# ------------------------------------------------------------------------------------------------ noise
+
+
+def test_disparity_quantisation_step_grows_with_depth_squared():
+    """Flat planes at 500 and 1000 mm through the primesense model: the spacing of the output depth
+    levels is disparity_step * d^2 / fb (2.9 mm at 1 m for f*b = 580 x 75) and 4x larger at twice the depth."""
+    from torchhand.synth.noise import NoiseConfig, apply_noise
+
+    cfg = NoiseConfig(**{**NoiseConfig.preset("primesense").__dict__, "depth_noise": False, "quantize": False,
+                         "edge_dropout": False, "flying_pixels": False, "holes": False, "projector_shadow": False})
+    steps = {}
+    for d0 in (500.0, 1000.0):
+        ramp = np.linspace(d0 - 20, d0 + 20, 4000, dtype=np.float32)[None]  # a slanted plane
+        out = apply_noise(ramp, cfg, seed=0)
+        levels = np.unique(out)
+        steps[d0] = np.median(np.diff(levels))
+        assert steps[d0] == pytest.approx(float(cfg.depth_step(d0)), rel=0.02)
+    assert steps[1000.0] / steps[500.0] == pytest.approx(4.0, rel=0.03)
+    assert steps[1000.0] == pytest.approx(0.125 * 1000.0**2 / (580 * 75), rel=0.02)
+
+
+def test_projector_shadow_width():
+    """A near bar at 500 mm over a plane at 800 mm: the plane loses fb (1/500 - 1/800) pixels on the
+    side away from the projector, none on the other."""
+    from torchhand.synth.noise import projector_shadow
+
+    fb = 476.0 * 95.0
+    d = np.full((4, 400), 800.0)
+    d[:, 150:200] = 500.0
+    width = fb * (1 / 500 - 1 / 800)  # 27.1 px
+    for side in (-1, 1):
+        sh = projector_shadow(d, fb, side)
+        cols = np.flatnonzero(sh[0])
+        assert not sh[:, 150:200].any()
+        if side < 0:  # projector on the left: the shadow is right of the bar
+            assert cols.min() == 200 and abs(len(cols) - width) <= 1
+        else:
+            assert cols.max() == 149 and abs(len(cols) - width) <= 1
+
+
+def test_noise_statistics_match_parameters():
+    """Gaussian noise sigma = sigma_b d^2 on a plane; edge dropout near its probability along a silhouette;
+    hole count near its density."""
+    from torchhand.synth.noise import NoiseConfig, apply_noise
+    from torchhand.synth.sensor_stats import enclosed_holes, noise_sigma
+
+    base = dict(enabled=True, quantize=False, edge_dropout=False, flying_pixels=False, holes=False)
+    plane = np.full((240, 320), 700.0, dtype=np.float32)
+    out = apply_noise(plane, NoiseConfig(**base, sigma_a=0.0, sigma_b=4e-7), seed=1)
+    assert out[out > 0].std() == pytest.approx(4e-7 * 700**2, rel=0.03)  # 76800 samples: 0.3 % sampling error
+    assert noise_sigma(out)[700][0] == pytest.approx(4e-7 * 700**2, rel=0.05)
+    # a disc against empty space: the 1-pixel outline loses edge_dropout_prob of its pixels
+    disc = np.zeros((240, 320), np.float32)
+    cv2.circle(disc, (160, 120), 90, 600.0, -1)
+    cfg = NoiseConfig(**{**base, "depth_noise": False, "edge_dropout": True}, edge_dropout_prob=0.3)
+    out = apply_noise(disc, cfg, seed=2)
+    outline = (disc > 0) & (cv2.erode((disc > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) == 0)
+    frac = (out[outline] == 0).mean()
+    assert frac == pytest.approx(0.3, abs=3 * np.sqrt(0.3 * 0.7 / outline.sum()))
+    cfg = NoiseConfig(**{**base, "depth_noise": False, "holes": True}, hole_density=5.0, hole_radius=(0.0, 0.4))
+    out = apply_noise(plane, cfg, seed=3)
+    n = len(enclosed_holes(out)["areas"])
+    expected = 5.0 * plane.size / 1e4  # 38.4; single pixels (radius 0), Poisson count
+    assert abs(n - expected) < 4 * np.sqrt(expected)
+
+
+def test_sr305_preset_statistics_near_the_real_frames():
+    """The measuring code gives the calibrated numbers on the two bundled SR305 frames."""
+    from torchhand.synth.sensor_stats import read_sr305, summarise
+
+    st = summarise(read_sr305(DATA / "sr305"))
+    assert 0.10 < st["noise_sigma_mm"][600] < 0.22  # all 19 frames: 0.16 mm
+    assert st["gap_median_near_left_big_jump"] > st["gap_median_near_right_big_jump"]  # the projector's shadow
+    assert st["value_gap_units_500_700"] == 1.0  # every 0.125 mm count occurs
+
+
+# ------------------------------------------------------------------------------------------ dataset io
+
+
+def test_camera_json_round_trip_and_masks(tmp_path):
+    from torchhand.data.depth_io import read_depth_sequence
+    from torchhand.data.msra14 import DatasetError, open_subject, read_camera, write_camera, write_subject
+
+    cam = Camera.primesense()
+    write_camera(tmp_path, cam)
+    assert Camera(**read_camera(tmp_path)) == cam
+    rng = np.random.default_rng(0)
+    depths = [rng.uniform(0, 900, (480, 640)).astype(np.float32) for _ in range(2)]
+    masks = [d > 500 for d in depths]
+    joints = rng.normal(size=(2, 21, 3))
+    write_subject(tmp_path, "Subject7", zip(depths, masks), joints, camera=cam)
+    sub = open_subject(tmp_path, "Subject7")
+    assert Camera(**sub.camera_params) == cam and sub.has_hand_masks
+    for i in range(2):
+        assert np.array_equal(sub.depth(i), depths[i]) and np.array_equal(sub.hand_mask(i), masks[i])
+    seq = read_depth_sequence(tmp_path / "Subject7")
+    assert np.array_equal(seq[1], depths[1])
+    (tmp_path / "Subject7" / "camera.json").write_text('{"fx": 1, "fy": 1, "cx": 0, "cy": 0, "width": 640}')
+    with pytest.raises(DatasetError, match="camera.json"):
+        open_subject(tmp_path, "Subject7")
+    with pytest.raises(DatasetError, match="bool"):
+        write_subject(tmp_path, "Subject8", [(depths[0], depths[0])], joints[:1], camera=cam)
+
+
+def test_synth_cli_camera_scene_writes_camera_and_masks(tmp_path):
+    from torchhand.cli import main
+    from torchhand.data.msra14 import open_subject
+
+    assert main(["synth", "msra14", str(tmp_path), "--scene", "camera", "--camera", "primesense", "--frames",
+                 "0:2", "--hand-depth", "600"]) == 0
+    sub = open_subject(tmp_path)
+    assert Camera(**sub.camera_params) == Camera.primesense()
+    assert abs(sub.joints[:, 0, 2].mean() - 600) < 1.0  # moved along the rays to the asked depth
+    d, m = sub.depth(0), sub.hand_mask(0)
+    assert m.sum() > 2000 and (d[m] > 0).all()
+    # the masked pixels lie on the hand: within ~25 mm of the nearest ground-truth joint's depth range
+    z = sub.joints[0, :, 2]
+    assert z.min() - 30 < np.median(d[m]) < z.max() + 30

@@ -90,7 +90,8 @@ def cmd_synth(a) -> int:
     from .synth.dataset import synthesize_subject
 
     folder = synthesize_subject(a.out_dir, a.subject, a.frames, a.scale, a.noise, a.seed, a.source, a.num_random,
-                                renderer=a.renderer)
+                                renderer=a.renderer, scene=a.scene, camera=a.camera, noise_model=a.noise_model,
+                                body=a.body, table=a.table, near_object=a.near_object, hand_depth=a.hand_depth)
     print(f"wrote {folder}")
     return 0
 
@@ -186,7 +187,13 @@ def cmd_track(a) -> int:
     if len(seq) == 0:
         raise SystemExit(f"{a.input}: no frames")
     h, w = seq[0].shape
-    cam = Camera.parse(a.camera, w, h)
+    spec = a.camera
+    if spec is None:  # a synthetic subject says which camera rendered it
+        from .data.msra14 import CAMERA_FILE, read_camera
+
+        folder = Path(a.input)
+        spec = read_camera(folder) if (folder / CAMERA_FILE).is_file() else "msra"
+    cam = Camera.parse(spec, w, h)
     if (cam.width, cam.height) != (w, h):
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
     from dataclasses import replace
@@ -274,6 +281,19 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--renderer", choices=["mesh", "spheres"], default="mesh",
                    help="LibHand polygon mesh (default), or the 48-sphere model itself (hand only, noise-free: "
                         "the cost's exact global minimum, to separate optimizer from model error)")
+    m.add_argument("--scene", choices=["wristband", "camera"], default="wristband",
+                   help="wristband: the paper's set-up (band gap, short forearm, MSRA camera); camera: what a "
+                        "real sensor sees (arm joined to the hand and running to the border, body behind, "
+                        "640x480, sensor noise; writes camera.json and %%06d_handmask.png)")
+    m.add_argument("--camera", default=None, help="msra, sr305, primesense or fx,fy,cx,cy (camera scene: sr305)")
+    m.add_argument("--noise-model", default="structured-light",
+                   help="camera scene's noise preset: structured-light (the camera's: sr305 measured, else "
+                        "PrimeSense-like), sr305, primesense, time-of-flight")
+    _add_bool(m, "body", True, "camera scene: torso and head 100-400 mm behind the hand")
+    _add_bool(m, "table", False, "camera scene: a table top below the hand")
+    _add_bool(m, "near-object", False, "camera scene: an object nearer than the hand elsewhere in the image")
+    m.add_argument("--hand-depth", type=float, default=None,
+                   help="move the sequence along the camera rays to this mean wrist depth, mm (SR305 frames: 470-690)")
     m.set_defaults(func=cmd_synth)
 
     e = sub.add_parser("eval", help="the paper's experiments")
@@ -333,7 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("track", help="track a depth sequence")
     t.add_argument("input", help="MSRA subject folder, folder of 16-bit PNGs, or .npy/.npz stack")
-    t.add_argument("--camera", default="msra", help="msra, sr305 or fx,fy,cx,cy")
+    t.add_argument("--camera", default=None,
+                   help="msra, sr305, primesense or fx,fy,cx,cy (default: the folder's camera.json, else msra)")
     t.add_argument("--depth-unit", type=float, default=None, help="mm per PNG count (SR305: 0.124987)")
     t.add_argument("--scale", type=float, default=1.0)
     t.add_argument("--out", default="poses.jsonl")

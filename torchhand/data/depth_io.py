@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .msra14 import JOINT_FILE, DatasetError, open_subject, read_depth_bin
+from .msra14 import JOINT_FILE, DatasetError, open_subject, read_camera, read_depth_bin
 
 __all__ = ["read_depth", "read_depth_sequence", "DepthSequence", "clean_depth", "natural_key"]
 
@@ -102,7 +102,8 @@ def _load_array(path: Path, key: str | None, mmap: bool = False) -> np.ndarray:
     return arr
 
 
-def read_depth(path, depth_unit_mm: float | None = None, key: str | None = None) -> np.ndarray:
+def read_depth(path, depth_unit_mm: float | None = None, key: str | None = None,
+               bin_size: tuple[int, int] | None = None) -> np.ndarray:
     """Read one depth frame: ``(H, W)`` float32, mm, 0 = no depth (NaN/inf/negative values become 0).
 
     Args:
@@ -110,6 +111,7 @@ def read_depth(path, depth_unit_mm: float | None = None, key: str | None = None)
         depth_unit_mm: mm per raw unit; ``None`` = 1.0. Applied to every format (for ``.bin`` and float arrays
             leave it at 1.0).
         key: array name inside a ``.npz``; optional when the archive holds a single array.
+        bin_size: ``(width, height)`` of a ``.bin``; None = the ``camera.json`` beside it, else 320 x 240.
 
     A stack ``(F, H, W)`` is refused here; use :func:`read_depth_sequence` for it.
     """
@@ -119,7 +121,10 @@ def read_depth(path, depth_unit_mm: float | None = None, key: str | None = None)
     if ext == ".png":
         raw = _read_png(path)
     elif ext == ".bin":
-        raw = read_depth_bin(path)
+        if bin_size is None:
+            cam = read_camera(path.parent)
+            bin_size = (cam["width"], cam["height"])
+        raw = read_depth_bin(path, *bin_size)
     elif ext in (".npy", ".npz"):
         raw = _load_array(path, key)
         if raw.ndim != 2:

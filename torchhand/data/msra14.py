@@ -10,6 +10,12 @@ Layout of a dataset root::
         joint.txt          first line the frame count F, then F lines of 63 floats (21 joints x xyz, mm)
       Subject2/ ...
 
+Synthetic subjects from other cameras add (torchhand's extension of the layout; MSRA's own data has neither):
+
+        camera.json        {"fx", "fy", "cx", "cy", "width", "height"}: the intrinsics, and the size of
+                           every ``.bin`` (width x height float32); absent = the MSRA camera, 320 x 240
+        000000_handmask.png  8-bit PNG, 255 where the hand is the visible surface with depth, else 0
+
 ``joint.txt`` uses the dataset's own axes (x right, y up, z = -depth). Everything returned from this module is
 in torchhand's internal frame (OpenCV camera axes: x right, y down, z forward, mm); the conversion happens only
 here, at the file boundary, via :func:`torchhand.data.convention.msra_to_opencv`. The joint order (wrist; index,
@@ -48,6 +54,10 @@ __all__ = [
     "MSRA14_SUBJECT_SCALES",
     "JOINT_FILE",
     "NUM_JOINTS",
+    "CAMERA_FILE",
+    "read_camera",
+    "write_camera",
+    "hand_mask_filename",
 ]
 
 MSRA14_WIDTH = 320
@@ -66,7 +76,10 @@ MSRA14_SUBJECT_SCALES = {
 }
 NUM_JOINTS = 21
 JOINT_FILE = "joint.txt"
+CAMERA_FILE = "camera.json"
 _DEPTH_FMT = "%06d_depth.bin"
+_MASK_FMT = "%06d_handmask.png"
+_CAMERA_KEYS = ("fx", "fy", "cx", "cy", "width", "height")
 _DEPTH_DTYPE = np.dtype("<f4")  # the files are little-endian whatever the host is
 _SUBJECT_RE = re.compile(r"^Subject\d+$")
 
@@ -82,6 +95,58 @@ def _err(path, msg: str) -> DatasetError:
 def depth_filename(index: int) -> str:
     """File name of frame ``index`` inside a subject folder, e.g. ``000004_depth.bin``."""
     return _DEPTH_FMT % index
+
+
+def hand_mask_filename(index: int) -> str:
+    """File name of frame ``index``'s hand mask, e.g. ``000004_handmask.png``."""
+    return _MASK_FMT % index
+
+
+# ------------------------------------------------------------------------------------------------------ camera
+
+
+def read_camera(folder) -> dict:
+    """The intrinsics of a subject folder: its ``camera.json``, else the MSRA camera (320 x 240).
+
+    Returns ``dict(fx, fy, cx, cy, width, height)`` (floats, ints for the size).  A camera.json that is not
+    JSON, lacks a key, has an unknown one or a non-positive focal length or size raises DatasetError."""
+    import json
+
+    path = Path(folder) / CAMERA_FILE
+    if not path.is_file():
+        return dict(MSRA14_CAMERA)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise _err(path, f"is not valid JSON ({e})") from None
+    if not isinstance(data, dict) or set(data) != set(_CAMERA_KEYS):
+        got = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise _err(path, f"must hold exactly the keys {list(_CAMERA_KEYS)}, got {got}")
+    try:
+        cam = {k: float(data[k]) for k in _CAMERA_KEYS[:4]}
+        cam.update(width=int(data["width"]), height=int(data["height"]))
+    except (TypeError, ValueError):
+        raise _err(path, "values must be numbers") from None
+    if data["width"] != cam["width"] or data["height"] != cam["height"]:
+        raise _err(path, "width and height must be integers")
+    if not all(math.isfinite(cam[k]) for k in _CAMERA_KEYS[:4]) or min(cam["fx"], cam["fy"]) <= 0 \
+            or min(cam["width"], cam["height"]) <= 0:
+        raise _err(path, f"focal lengths and size must be positive and finite, got {cam}")
+    return cam
+
+
+def write_camera(folder, camera) -> Path:
+    """Write ``camera`` (a dict with fx, fy, cx, cy, width, height, or an object with those attributes) as
+    ``folder/camera.json``; returns the path."""
+    import json
+
+    get = camera.__getitem__ if isinstance(camera, dict) else lambda k: getattr(camera, k)
+    cam = {k: float(get(k)) for k in _CAMERA_KEYS[:4]}
+    cam.update(width=int(get("width")), height=int(get("height")))
+    path = Path(folder) / CAMERA_FILE
+    path.write_text(json.dumps(cam, indent=1) + "\n", encoding="utf-8")
+    read_camera(folder)  # refuse to leave a file that our own reader rejects
+    return path
 
 
 # --------------------------------------------------------------------------------------------------- depth .bin
@@ -215,10 +280,12 @@ class MSRA14Subject:
         frames: frame indices ``[0, ..., F-1]``; frame i lives in ``depth_paths[i]``.
         depth_paths: the ``%06d_depth.bin`` file of every frame.
         scale: global hand-model scale of this subject (None if unknown and not given).
-        camera_params: ``dict(fx, fy, cx, cy, width, height)``, the published intrinsics.
+        camera_params: ``dict(fx, fy, cx, cy, width, height)``: the folder's ``camera.json``, else the
+            published MSRA intrinsics.
 
-    ``len(s)`` is F, ``s.depth(i)`` the ``(240, 320)`` float32 depth in mm, ``s[i]`` the pair
-    ``(depth(i), joints[i])`` and iterating yields those pairs in order.
+    ``len(s)`` is F, ``s.depth(i)`` the ``(height, width)`` float32 depth in mm, ``s[i]`` the pair
+    ``(depth(i), joints[i])`` and iterating yields those pairs in order; ``s.hand_mask(i)`` the
+    synthetic hand mask (``has_hand_masks`` says whether the folder holds them).
     """
 
     path: Path
@@ -233,8 +300,25 @@ class MSRA14Subject:
         return len(self.frames)
 
     def depth(self, i: int) -> np.ndarray:
-        """Depth of frame ``i``: ``(240, 320)`` float32, mm, 0 = no depth (raw file values)."""
+        """Depth of frame ``i``: ``(height, width)`` float32, mm, 0 = no depth (raw file values)."""
         return read_depth_bin(self.depth_paths[i], self.camera_params["width"], self.camera_params["height"])
+
+    @property
+    def has_hand_masks(self) -> bool:
+        return (self.path / hand_mask_filename(0)).is_file() if len(self) else False
+
+    def hand_mask(self, i: int) -> np.ndarray:
+        """Frame ``i``'s hand mask, ``(height, width)`` bool (synthetic subjects only)."""
+        import cv2
+
+        path = self.path / hand_mask_filename(self.frames[i])
+        if not path.is_file():
+            raise _err(path, "hand mask not found (only synthetic subjects written with masks have them)")
+        m = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        shape = (self.camera_params["height"], self.camera_params["width"])
+        if m is None or m.ndim != 2 or m.shape != shape:
+            raise _err(path, f"expected a single-channel {shape[1]}x{shape[0]} mask image")
+        return m > 0
 
     def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         return self.depth(i), self.joints[i]
@@ -285,14 +369,16 @@ def open_subject(root, subject: str | None = None, scale: float | None = None) -
     joints.setflags(write=False)  # shared by all callers; a stray in-place edit would corrupt the ground truth
     frames = list(range(len(joints)))
     depth_paths = [sub_dir / depth_filename(i) for i in frames]
-    expected = MSRA14_WIDTH * MSRA14_HEIGHT * _DEPTH_DTYPE.itemsize
+    camera = read_camera(sub_dir)
+    w, h = camera["width"], camera["height"]
+    expected = w * h * _DEPTH_DTYPE.itemsize
     for p in depth_paths:
         try:
             size = os.stat(p).st_size
         except FileNotFoundError:
             raise _err(p, f"depth frame missing ({JOINT_FILE} lists {len(frames)} frames)") from None
         if size != expected:
-            raise _err(p, f"depth file has {size} bytes, expected {expected} (320x240 float32, no header)")
+            raise _err(p, f"depth file has {size} bytes, expected {expected} ({w}x{h} float32, no header)")
     if scale is None:
         scale = MSRA14_SUBJECT_SCALES.get(name)
     elif not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):
@@ -304,15 +390,19 @@ def open_subject(root, subject: str | None = None, scale: float | None = None) -
         frames=frames,
         depth_paths=depth_paths,
         scale=None if scale is None else float(scale),
+        camera_params=camera,
     )
 
 
-def write_subject(root, subject: str, depths: Iterable, joints, overwrite: bool = False) -> Path:
+def write_subject(root, subject: str, depths: Iterable, joints, overwrite: bool = False, camera=None) -> Path:
     """Write a subject folder ``root/subject`` in the MSRA-2014 layout; returns the folder.
 
     Args:
-        depths: iterable of ``(240, 320)`` depth frames in mm (0 = no depth); consumed one frame at a time so a
-            caller can stream frames from a renderer, e.g. through ``tqdm``.
+        depths: iterable of ``(height, width)`` depth frames in mm (0 = no depth), or of pairs ``(depth,
+            hand_mask)`` with a bool mask of the same shape (written as ``%06d_handmask.png``); consumed one
+            frame at a time so a caller can stream frames from a renderer, e.g. through ``tqdm``.
+        camera: None (the MSRA camera, 320 x 240, no camera.json) or a dict / object with fx, fy, cx, cy,
+            width, height: written as ``camera.json``, and the frames must have its size.
         joints: ``(F, 21, 3)`` mm, OpenCV frame; F must equal the number of depth frames.
         overwrite: allow replacing an existing subject (its old depth files and joint file are removed first, so
             no stale frames from a longer earlier run are left behind).
@@ -325,17 +415,32 @@ def write_subject(root, subject: str, depths: Iterable, joints, overwrite: bool 
     if joints.ndim != 3 or joints.shape[1:] != (NUM_JOINTS, 3):
         raise _err(joint_path, f"joints must have shape (F, {NUM_JOINTS}, 3), got {joints.shape}")
     if sub_dir.exists():
-        old = sorted(sub_dir.glob("*_depth.bin")) + ([joint_path] if joint_path.exists() else [])
+        old = sorted(sub_dir.glob("*_depth.bin")) + sorted(sub_dir.glob("*_handmask.png")) + \
+            [p for p in (joint_path, sub_dir / CAMERA_FILE) if p.exists()]
         if old and not overwrite:
             raise _err(sub_dir, "subject folder already holds data; pass overwrite=True to replace it")
         for p in old:
             p.unlink()
     sub_dir.mkdir(parents=True, exist_ok=True)
+    if camera is not None:
+        write_camera(sub_dir, camera)
+    cam = read_camera(sub_dir)
+    w, h = cam["width"], cam["height"]
     n = 0
-    for depth in depths:
+    for item in depths:
         if n >= len(joints):
             raise _err(sub_dir, f"more depth frames than the {len(joints)} joint frames")
-        write_depth_bin(sub_dir / depth_filename(n), depth)
+        depth, mask = item if isinstance(item, tuple) else (item, None)
+        write_depth_bin(sub_dir / depth_filename(n), depth, w, h)
+        if mask is not None:
+            import cv2
+
+            mask = np.asarray(mask)
+            if mask.shape != (h, w) or mask.dtype != np.bool_:
+                raise _err(sub_dir / hand_mask_filename(n), f"hand mask must be a ({h}, {w}) bool array, got "
+                           f"{mask.dtype} {mask.shape}")
+            ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255)
+            buf.tofile(sub_dir / hand_mask_filename(n))
         n += 1
     if n != len(joints):
         raise _err(sub_dir, f"got {n} depth frames but {len(joints)} joint frames")

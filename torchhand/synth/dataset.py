@@ -12,7 +12,7 @@ from ..model.hand import HandModel
 from ..sensing.camera import Camera
 from .motion import sample_poses, subject1_motion
 from .noise import NoiseConfig
-from .scene import SceneConfig, render_frame
+from .scene import SceneConfig, render_frame, render_scene
 
 
 def parse_frames(spec: str | None, total: int) -> range:
@@ -32,21 +32,37 @@ def parse_frames(spec: str | None, total: int) -> range:
     return r
 
 
+SCENES = ("wristband", "camera")
+
+
 def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: str | None = None,
                        scale: float = 1.1, noise: bool = True, seed: int = 0, source: str = "msra14",
                        num_random: int = 200, progress: bool = True, overwrite: bool = True,
-                       renderer: str = "mesh") -> Path:
+                       renderer: str = "mesh", scene: str = "wristband", camera: str | None = None,
+                       noise_model: str = "structured-light", body: bool = True, table: bool = False,
+                       near_object: bool = False, hand_depth: float | None = None) -> Path:
     """Render poses with the LibHand mesh and write ``out_dir/subject`` (``%06d_depth.bin`` + ``joint.txt``).
 
     source: "msra14" (the fitted subject-1 motion, 200 frames) or "random" (``num_random`` sampled poses).
     The ground-truth joints are the model's at ``scale`` (the same anatomical points as the dataset's).
     renderer: "mesh" (the LibHand mesh in its scene: noise, wristband, forearm) or "spheres" (the
     48-sphere model alone, exact depth, no noise: the cost's global minimum is the ground truth).
+    scene: "wristband" (the paper's set-up, MSRA camera) or "camera" (``SceneConfig.camera``: no band,
+    the arm to the border, ``body`` / ``table`` / ``near_object``, ``camera`` default 'sr305', the
+    ``noise_model`` preset); the camera scene also writes ``camera.json`` (for any camera but MSRA's)
+    and ``%06d_handmask.png`` per frame (the visible hand, after noise).  hand_depth: move the whole
+    sequence along the camera rays (every translation times one factor, so the motion and the image
+    positions are kept) until the wrist's mean depth is this many mm (the SR305 frames: 470-690).
     Returns the subject folder.  Also writes ``poses.npy`` (F, 26) beside the data, which our tools
     do not need (they read joint.txt only) but which is handy for analysis.
     """
     if renderer not in ("mesh", "spheres"):
         raise ValueError(f"renderer must be 'mesh' or 'spheres', got {renderer!r}")
+    if scene not in SCENES:
+        raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
+    if scene == "camera" and renderer != "mesh":
+        raise ValueError("the camera scene renders the mesh; renderer='spheres' has no arm, body or noise")
+    cam = Camera.parse(camera or ("sr305" if scene == "camera" else "msra"))
     model = HandModel(scale=scale)
     if source == "msra14":
         poses = torch.as_tensor(subject1_motion())
@@ -56,9 +72,18 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
         raise ValueError(f"source must be 'msra14' or 'random', got {source!r}")
     sel = parse_frames(frames, len(poses))
     poses = poses[list(sel)]
+    if hand_depth is not None:
+        if not hand_depth > 0:
+            raise ValueError(f"hand_depth must be positive (mm), got {hand_depth}")
+        poses = poses.clone()
+        poses[:, :3] *= hand_depth / float(poses[:, 2].mean())
     with torch.no_grad():
         joints = model.joints(poses).double().numpy()
-    cfg = SceneConfig() if noise else SceneConfig(noise=NoiseConfig(enabled=False))
+    if scene == "camera":
+        cfg = SceneConfig.camera(camera or "sr305", body=body, table=table, near_object=near_object,
+                                 noise=noise_model if noise else None)
+    else:
+        cfg = SceneConfig() if noise else SceneConfig(noise=NoiseConfig(enabled=False))
     rng = np.random.default_rng(seed)
 
     def frames_iter():
@@ -71,10 +96,15 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
             if renderer == "spheres":
                 with torch.no_grad():
                     centers, _ = model(poses[i][None])
-                yield render_spheres(centers.double(), model.radii.double(), Camera.msra())[0].float().numpy()
+                yield render_spheres(centers.double(), model.radii.double(), cam)[0].float().numpy()
+            elif scene == "camera":
+                fr = render_scene(poses[i], scale=scale, camera=cam, config=cfg, seed=rng)
+                yield fr.depth, fr.hand_mask
             else:
-                yield render_frame(poses[i], scale=scale, config=cfg, seed=rng)
+                yield render_frame(poses[i], scale=scale, camera=cam, config=cfg, seed=rng)
 
-    folder = write_subject(out_dir, subject, frames_iter(), joints, overwrite=overwrite)
+    is_msra = cam == Camera.msra()
+    folder = write_subject(out_dir, subject, frames_iter(), joints, overwrite=overwrite,
+                           camera=None if is_msra else cam)
     np.save(folder / "poses.npy", poses.numpy())
     return folder

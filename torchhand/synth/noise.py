@@ -5,12 +5,19 @@ frame exactly, and ``NoiseConfig(enabled=False)`` (or every switch off) returns 
 
 Effects, applied in this order to a depth map in mm (0 = no depth):
 
+0. **projector shadow** (structured light): the projector sits ``focal_baseline / fx`` mm beside the
+   camera (on its left for ``projector_side = -1``), so a surface just beside a nearer one, on the side
+   away from the projector, gets no pattern and no depth: a band of width
+   ``focal_baseline * (1/z_near - 1/z_far)`` pixels (exact per image row: a pixel is lost when a pixel
+   nearer the projector's side maps past it in projector coordinates ``u - side * focal_baseline / z``);
 1. **flying pixels**: a pixel next to a depth discontinuity (a neighbour farther by more than ``edge_jump``
    mm, or a neighbour with no depth) takes, with probability ``flying_prob``, a mixture of its own depth and
    the far side's, ``d + a (d_far - d)`` with ``a ~ U(0.15, 0.85)``; with nothing behind it,
    ``d_far = d + flying_tail``.  Pixels on the far side of a jump fly toward the near side the same way.
 2. **edge dropout**: a pixel on either side of a discontinuity is lost (0) with probability
-   ``edge_dropout_prob`` (missing pixels along silhouettes);
+   ``edge_dropout_prob`` (missing pixels along silhouettes); with ``jump_dropout_width`` > 0, pixels
+   closer than ``jump_dropout_width * U(0.5, 1.5)`` pixels to a jump of more than ``edge_jump`` mm between
+   two surfaces are lost too (the wider bands real sensors leave where a hand passes over the body);
 3. **depth noise**: Gaussian, ``sigma = sigma_a + sigma_b * d^2`` (d in mm);
 4. **disparity quantisation** (structured light): depth comes from a disparity ``fb / d`` measured in
    steps of ``disparity_step`` pixels (``fb`` = focal length x baseline, px mm), so the depth step grows
@@ -48,6 +55,9 @@ class NoiseConfig:
     flying_prob: float = 0.05
     flying_tail: float = 80.0
     edge_jump: float = 15.0
+    projector_shadow: bool = False
+    projector_side: int = -1
+    jump_dropout_width: float = 0.0
     disparity_quant: bool = False
     focal_baseline: float = 0.0
     disparity_step: float = 0.125
@@ -60,11 +70,15 @@ class NoiseConfig:
         return cls(enabled=False)
 
     @classmethod
-    def preset(cls, name: str) -> "NoiseConfig":
-        """'structured-light' (an SR305 / Kinect v1-like coded or structured light camera) or
-        'time-of-flight' (a Kinect v2 / pmd-like camera); see the module docstring."""
+    def preset(cls, name: str, camera: str | None = None) -> "NoiseConfig":
+        """A named sensor model: 'sr305' (coded light, measured on the bundled frames), 'primesense'
+        (Kinect v1-like structured light), 'time-of-flight', or 'structured-light' = the camera's own
+        ('sr305' for ``camera='sr305'``, else 'primesense').  Sources beside ``NOISE_PRESETS``."""
+        if name == "structured-light":
+            name = "sr305" if camera == "sr305" else "primesense"
         if name not in NOISE_PRESETS:
-            raise ValueError(f"noise preset must be one of {sorted(NOISE_PRESETS)}, got {name!r}")
+            raise ValueError(f"noise preset must be 'structured-light' or one of {sorted(NOISE_PRESETS)}, "
+                             f"got {name!r}")
         return cls(**NOISE_PRESETS[name])
 
     def depth_step(self, d):
@@ -75,14 +89,32 @@ class NoiseConfig:
         return np.maximum(step, self.quant_step if self.quantize else 0.0)
 
 
+# The named sensor models.  Sources (docs/synthetic-scenes.md has the full table):
+# - "sr305": measured on the 19 bundled SR305 frames with sensor_stats.py (noise sigma 0.14/0.16/0.22/0.29 mm
+#   at 500/600/700/800 mm -> 3.6e-7 d^2; every 0.125 mm depth count occurs, so no coarser quantisation is
+#   visible; zero runs beside a nearer surface 23 px on its right vs 9 px on its left for hand-over-body
+#   jumps -> a projector on the camera's left, effective f*b = 476 x 95 px mm; 5.4 enclosed holes per 1e4
+#   pixels with depth, median area 2 px); the edge parameters are fitted so the same statistics of renders
+#   match.
+# - "primesense": Kinect v1 / PrimeSense geometry: f ~ 580 px, projector-camera baseline 75 mm (on the
+#   camera's +x side), 1/8-pixel disparity steps, so the depth step is 2.9 mm at 1 m and ~7 cm at 5 m, and
+#   a random error growing with d^2 to ~4 cm at 5 m (Khoshelham & Elberink, Sensors 12(2), 2012); OpenNI
+#   outputs whole mm.  Edge dropout and holes as measured on the SR305 (no Kinect frames are bundled).
+# - "time-of-flight": Kinect v2 / pmd-like: no projector shadow, many flying (mixed) pixels along
+#   silhouettes, ~1 mm noise growing slowly with depth, 1 mm output steps.  Assumed values of the order
+#   reported for Kinect v2 (Sarbolandi, Lefloch & Kolb, CVIU 139, 2015), not measured here.
 NOISE_PRESETS = {
-    "structured-light": dict(
-        sigma_a=0.5, sigma_b=0.0, quant_step=0.125, disparity_quant=True, focal_baseline=476.0 * 50.0,
-        disparity_step=0.125, edge_dropout_prob=0.5, flying_prob=0.03, holes=True, hole_density=2.0,
-        hole_radius=(1.0, 3.0)),
+    "sr305": dict(
+        sigma_a=0.0, sigma_b=3.6e-7, quant_step=0.124987, projector_shadow=True, projector_side=-1,
+        focal_baseline=476.0 * 95.0, edge_dropout_prob=0.05, jump_dropout_width=2.5, flying_prob=0.03,
+        holes=True, hole_density=4.7, hole_radius=(0.0, 1.8)),
+    "primesense": dict(
+        sigma_a=0.0, sigma_b=1.6e-6, quant_step=1.0, projector_shadow=True, projector_side=1,
+        focal_baseline=580.0 * 75.0, disparity_quant=True, disparity_step=0.125, edge_dropout_prob=0.05,
+        jump_dropout_width=2.5, flying_prob=0.03, holes=True, hole_density=4.7, hole_radius=(0.0, 1.8)),
     "time-of-flight": dict(
-        sigma_a=1.0, sigma_b=1.0e-6, quant_step=1.0, edge_dropout_prob=0.15, flying_prob=0.35,
-        flying_tail=150.0, holes=True, hole_density=0.5, hole_radius=(1.0, 2.0)),
+        sigma_a=0.8, sigma_b=1.0e-6, quant_step=1.0, edge_dropout_prob=0.15, flying_prob=0.35,
+        flying_tail=150.0, holes=True, hole_density=1.0, hole_radius=(0.0, 1.0)),
 }
 
 
@@ -132,6 +164,8 @@ def apply_noise(depth: np.ndarray, config: NoiseConfig | None = None, seed=None)
     if not cfg.enabled:
         return out.astype(np.float32)
     rng = make_rng(seed)
+    if cfg.projector_shadow and cfg.focal_baseline > 0:
+        out = np.where(projector_shadow(out, cfg.focal_baseline, cfg.projector_side), 0.0, out)
     valid = out > 0
     if cfg.flying_pixels or cfg.edge_dropout:
         near, far, d_far, d_near = edge_masks(out, cfg.edge_jump)
@@ -149,6 +183,10 @@ def apply_noise(depth: np.ndarray, config: NoiseConfig | None = None, seed=None)
             out = np.where(fly_far, out + a * (np.where(np.isfinite(d_near), d_near, out) - out), out)
         if cfg.edge_dropout:
             drop = edge & (u >= p_fly) & (u < p_fly + p_drop)
+            if cfg.jump_dropout_width > 0:
+                jumps = (near & (d_far > 0)) | far  # between two surfaces, not against empty space
+                dist = cv2.distanceTransform((~jumps).astype(np.uint8), cv2.DIST_L2, 3)
+                drop |= valid & (dist < cfg.jump_dropout_width * rng.uniform(0.5, 1.5, out.shape))
             out[drop] = 0.0
             valid = valid & ~drop
     if cfg.depth_noise:
@@ -164,6 +202,27 @@ def apply_noise(depth: np.ndarray, config: NoiseConfig | None = None, seed=None)
         out = punch_holes(out, cfg.hole_density, cfg.hole_radius, rng)
     out[out < 0] = 0.0
     return out.astype(np.float32)
+
+
+def projector_shadow(depth: np.ndarray, focal_baseline: float, side: int = -1, tol: float = 0.5) -> np.ndarray:
+    """(H, W) bool: pixels the projector does not light (see the module docstring, effect 0).
+
+    Along each row, projector column ``p = u - side * fb / z``; with the projector on the left (side -1)
+    a pixel is shadowed when some pixel to its left has a larger p (by > ``tol`` px), i.e. stands between
+    it and the projector.  Mirrored for side +1.  Empty pixels cast no shadow."""
+    if side not in (-1, 1):
+        raise ValueError(f"projector_side must be -1 (left) or +1 (right), got {side}")
+    d = np.asarray(depth, dtype=np.float64)
+    valid = d > 0
+    u = np.arange(d.shape[1], dtype=np.float64)[None]
+    with np.errstate(divide="ignore"):
+        p = np.where(valid, u - side * focal_baseline / np.where(valid, d, 1.0), -np.inf if side < 0 else np.inf)
+    if side > 0:
+        p = -p[:, ::-1]  # mirror: the same scan from the right
+    ahead = np.maximum.accumulate(p, axis=1)
+    prev = np.concatenate([np.full((d.shape[0], 1), -np.inf), ahead[:, :-1]], 1)  # max over pixels before
+    shadow = prev > p + tol
+    return valid & (shadow[:, ::-1] if side > 0 else shadow)
 
 
 def punch_holes(depth: np.ndarray, density: float, radius, rng: np.random.Generator) -> np.ndarray:

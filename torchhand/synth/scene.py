@@ -83,15 +83,15 @@ class SceneConfig:
         """A scene that looks like a real depth sensor: no wristband, the forearm joined to the hand and
         running ~680 mm (at scale 1) to the image border or into the body, the body 100-400 mm behind the
         hand, optional table and near object, a 640x480 camera (``camera``: 'sr305', 'primesense', or
-        any ``Camera.parse`` name) and a noise model (``noise``: 'structured-light', 'time-of-flight',
-        'none' / None, or a NoiseConfig).  ``max_range``: the SR305 recordings' 1.5 m.  Other keywords
+        any ``Camera.parse`` name) and a noise model (``noise``: a ``NoiseConfig.preset`` name, where
+        'structured-light' is the camera's own, 'none' / None, or a NoiseConfig).  ``max_range``: the SR305 recordings' 1.5 m.  Other keywords
         override SceneConfig fields."""
         if isinstance(noise, NoiseConfig):
             nc = noise
         elif noise in (None, "none", "off"):
             nc = NoiseConfig(enabled=False)
         else:
-            nc = NoiseConfig.preset(noise)
+            nc = NoiseConfig.preset(noise, camera if isinstance(camera, str) else None)
         base = dict(wristband=False, band_width=0.0, forearm_length=250.0, forearm_taper=1.35,
                     forearm_overlap=4.0, forearm_extension=430.0, body=BodyConfig(enabled=body),
                     table=TableConfig(enabled=table), near_object=ObjectConfig(enabled=near_object),
