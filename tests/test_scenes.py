@@ -255,3 +255,67 @@ def test_synth_cli_camera_scene_writes_camera_and_masks(tmp_path):
     # the masked pixels lie on the hand: within ~25 mm of the nearest ground-truth joint's depth range
     z = sub.joints[0, :, 2]
     assert z.min() - 30 < np.median(d[m]) < z.max() + 30
+
+
+# ----------------------------------------------------------------------------------------- hand shapes
+
+
+def test_shaped_joints_follow_bone_factors(mesh):
+    from torchhand.synth.shape import HandShape, bone_length_table, shaped_model
+
+    shape = HandShape.sample(7)
+    assert shape == HandShape.sample(7) and shape != HandShape.sample(8)  # reproducible from the seed
+    bl = np.asarray(shape.bone_length)
+    assert (np.abs(bl - 1) <= 0.10).all() and (np.abs(np.asarray(shape.finger_thickness) - 1) <= 0.15).all()
+    assert bl.std() > 0.02  # really varied
+    sm = shaped_model(mesh.model, shape)
+    ratio = bone_length_table(sm) / bone_length_table(mesh.model)
+    assert np.abs(ratio - bl).max() < 1e-4
+    # and in any pose, at any scale: the joints written as ground truth are the shaped skeleton's
+    th = torch.as_tensor(np.load(DATA / "wristband_scene_ref.npz")["theta"])[None].float()
+    J = sm.joints(th, 1.1)[0].double().numpy()
+    f = J[1:].reshape(5, 4, 3)
+    f0 = mesh.model.joints(th, 1.1)[0].double().numpy()[1:].reshape(5, 4, 3)
+    r = np.linalg.norm(np.diff(f, axis=1), axis=-1) / np.linalg.norm(np.diff(f0, axis=1), axis=-1)
+    assert np.abs(r - bl).max() < 1e-4
+    # the shaped mesh's own (LibHand) joints sit on the shaped skeleton as the plain mesh's sit on the
+    # plain one (the retargeting residual, < 1 mm)
+    err = np.linalg.norm(mesh.pose_joints(th, 1.1, shape=shape)[0].numpy() - J, axis=-1)
+    assert err.max() < 1.0
+
+
+def test_shaped_mesh_thickness(mesh):
+    """A finger thickened by t: its skin's distance from the bone axis grows by t (at the middle of the
+    proximal phalanx, away from the blended joints)."""
+    from torchhand.synth.shape import HandShape
+
+    t = 1.15
+    shape = HandShape(finger_thickness=(t, 1.0, 1.0, 1.0, 1.0))
+    rest0 = mesh.rest_vertices
+    rest1 = mesh.shaped_rest_vertices(shape)
+    col = list(mesh._links.tolist()).index(2)  # the LibHand bone on link 2: the index finger's middle phalanx
+    b = int(mesh._bones[col])
+    sel = (mesh.dominant_bone == b) & (mesh._weights[:, col].numpy() > 0.9)
+    assert sel.sum() > 50
+    th0 = torch.as_tensor(mesh.retarget.theta0[None]).to(mesh.model.limits.dtype)
+    J = mesh.model.local_kinematics(th0)[2][0].double().numpy()  # the bind pose's joints, palm frame
+    axis = J[3] - J[2]  # index pip -> dip in the bind pose
+    axis /= np.linalg.norm(axis)
+
+    def radial(v):
+        p = v - J[2]
+        return np.linalg.norm(p - (p @ axis)[:, None] * axis, axis=1)
+
+    assert np.median(radial(rest1[sel]) / radial(rest0[sel])) == pytest.approx(t, abs=0.02)
+    # other fingers untouched
+    other = mesh.dominant_bone == int(mesh._bones[list(mesh._links.tolist()).index(11)])  # the thumb's
+    assert np.abs(rest1[other] - rest0[other]).max() < 1e-4
+
+
+def test_camera_preset_with_shape_seed(mesh, ref):
+    cfg = SceneConfig.camera("sr305", noise=None, shape_seed=4)
+    assert cfg.shape is not None and cfg.shape == SceneConfig.camera(shape_seed=4).shape
+    fr = render_scene(_pose(ref), SCALE, config=cfg, seed=0, mesh=mesh)
+    plain = render_scene(_pose(ref), SCALE, config=SceneConfig.camera("sr305", noise=None), seed=0, mesh=mesh)
+    assert (fr.labels == HAND).sum() > 2000
+    assert ((fr.labels == HAND) != (plain.labels == HAND)).sum() > 200  # a visibly different hand

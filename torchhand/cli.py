@@ -91,7 +91,8 @@ def cmd_synth(a) -> int:
 
     folder = synthesize_subject(a.out_dir, a.subject, a.frames, a.scale, a.noise, a.seed, a.source, a.num_random,
                                 renderer=a.renderer, scene=a.scene, camera=a.camera, noise_model=a.noise_model,
-                                body=a.body, table=a.table, near_object=a.near_object, hand_depth=a.hand_depth)
+                                body=a.body, table=a.table, near_object=a.near_object, hand_depth=a.hand_depth,
+                                shape_seed=a.shape_seed)
     print(f"wrote {folder}")
     return 0
 
@@ -294,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bool(m, "near-object", False, "camera scene: an object nearer than the hand elsewhere in the image")
     m.add_argument("--hand-depth", type=float, default=None,
                    help="move the sequence along the camera rays to this mean wrist depth, mm (SR305 frames: 470-690)")
+    m.add_argument("--shape-seed", type=int, default=None,
+                   help="render a hand that is not the model's: bone lengths +-10 %%, finger/palm thickness "
+                        "+-15 %% sampled from this seed (joint.txt holds that skeleton's joints)")
     m.set_defaults(func=cmd_synth)
 
     e = sub.add_parser("eval", help="the paper's experiments")

@@ -12,10 +12,11 @@ from .mesh import LibHandMesh
 from .noise import NoiseConfig, apply_noise
 from .render import MSRA_CAMERA, backproject, rasterize, render_depth
 from .props import BodyConfig, ObjectConfig, TableConfig
+from .shape import HandShape, shaped_model
 from .scene import BACKGROUND, BODY, FOREARM, HAND, OBJECT, TABLE, Frame, SceneConfig, render_frame, render_scene
 
 __all__ = [
     "LibHandMesh", "NoiseConfig", "apply_noise", "MSRA_CAMERA", "backproject", "rasterize", "render_depth",
     "Frame", "SceneConfig", "render_frame", "render_scene", "BodyConfig", "ObjectConfig", "TableConfig",
-    "HAND", "FOREARM", "BACKGROUND", "BODY", "TABLE", "OBJECT",
+    "HAND", "FOREARM", "BACKGROUND", "BODY", "TABLE", "OBJECT", "HandShape", "shaped_model",
 ]

@@ -13,6 +13,7 @@ from ..sensing.camera import Camera
 from .motion import sample_poses, subject1_motion
 from .noise import NoiseConfig
 from .scene import SceneConfig, render_frame, render_scene
+from .shape import HandShape, shaped_model
 
 
 def parse_frames(spec: str | None, total: int) -> range:
@@ -40,7 +41,8 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
                        num_random: int = 200, progress: bool = True, overwrite: bool = True,
                        renderer: str = "mesh", scene: str = "wristband", camera: str | None = None,
                        noise_model: str = "structured-light", body: bool = True, table: bool = False,
-                       near_object: bool = False, hand_depth: float | None = None) -> Path:
+                       near_object: bool = False, hand_depth: float | None = None,
+                       shape_seed: int | None = None) -> Path:
     """Render poses with the LibHand mesh and write ``out_dir/subject`` (``%06d_depth.bin`` + ``joint.txt``).
 
     source: "msra14" (the fitted subject-1 motion, 200 frames) or "random" (``num_random`` sampled poses).
@@ -53,6 +55,8 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
     and ``%06d_handmask.png`` per frame (the visible hand, after noise).  hand_depth: move the whole
     sequence along the camera rays (every translation times one factor, so the motion and the image
     positions are kept) until the wrist's mean depth is this many mm (the SR305 frames: 470-690).
+    shape_seed: render a hand of another shape (``HandShape.sample``: bones +-10 %, thickness +-15 %);
+    the joints written are that shaped skeleton's, and its factors go to ``shape.json``.
     Returns the subject folder.  Also writes ``poses.npy`` (F, 26) beside the data, which our tools
     do not need (they read joint.txt only) but which is handy for analysis.
     """
@@ -77,13 +81,16 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
             raise ValueError(f"hand_depth must be positive (mm), got {hand_depth}")
         poses = poses.clone()
         poses[:, :3] *= hand_depth / float(poses[:, 2].mean())
+    shape = None if shape_seed is None else HandShape.sample(shape_seed)
+    if shape is not None and renderer != "mesh":
+        raise ValueError("a hand shape needs the mesh renderer")
     with torch.no_grad():
-        joints = model.joints(poses).double().numpy()
+        joints = shaped_model(model, shape).joints(poses).double().numpy()
     if scene == "camera":
         cfg = SceneConfig.camera(camera or "sr305", body=body, table=table, near_object=near_object,
-                                 noise=noise_model if noise else None)
+                                 noise=noise_model if noise else None, shape=shape)
     else:
-        cfg = SceneConfig() if noise else SceneConfig(noise=NoiseConfig(enabled=False))
+        cfg = SceneConfig(shape=shape) if noise else SceneConfig(noise=NoiseConfig(enabled=False), shape=shape)
     rng = np.random.default_rng(seed)
 
     def frames_iter():
@@ -107,4 +114,9 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
     folder = write_subject(out_dir, subject, frames_iter(), joints, overwrite=overwrite,
                            camera=None if is_msra else cam)
     np.save(folder / "poses.npy", poses.numpy())
+    if shape is not None:
+        import json
+        from dataclasses import asdict
+
+        (folder / "shape.json").write_text(json.dumps({"shape_seed": shape_seed, **asdict(shape)}, indent=1) + "\n")
     return folder

@@ -71,19 +71,28 @@ class LibHandMesh:
         return cls(load_asset(path or ASSET_FILE), model or HandModel())
 
     # --- skinning --------------------------------------------------------------------------------
-    def bone_transforms(self, theta: torch.Tensor, scale: float = 1.0, local: bool = False) -> torch.Tensor:
+    def bone_transforms(self, theta: torch.Tensor, scale: float = 1.0, local: bool = False,
+                        shape: "HandShape | None" = None) -> torch.Tensor:
         """theta (N, 26) -> M (N, B, 3, 4), LibHand model coordinates -> camera frame (mm); with
-        ``local=True`` the unit-hand palm frame (no global pose, scale 1)."""
+        ``local=True`` the unit-hand palm frame (no global pose, scale 1).  ``shape``: a
+        :class:`~torchhand.synth.shape.HandShape` (bone lengths and thickness, see ``shape.py``)."""
+        from .shape import shaped_model
+
         theta = theta.to(torch.float64)
-        link_R, link_t, _ = self.model.local_kinematics(theta.to(self.model.limits.dtype))
+        shaped = shape is not None and not shape.is_identity
+        model = shaped_model(self.model, shape) if shaped else self.model
+        link_R, link_t, _ = model.local_kinematics(theta.to(self.model.limits.dtype))
         link_R, link_t = link_R.double()[:, self._links], link_t.double()[:, self._links]  # (N, B, 3, 3), (N, B, 3)
         if not local:
             Rg = euler_xyz_to_matrix(theta[:, 3:6]) * scale  # (N, 3, 3)
             link_t = theta[:, None, :3] + (Rg[:, None] @ link_t[..., None])[..., 0]
             link_R = Rg[:, None] @ link_R
-        L = self._offsets[..., :3]
+        L, off_t = self._offsets[..., :3], self._offsets[..., 3:]
+        if shaped:  # stretch / thicken each bone in its link frame, between the link and its bind offset
+            S = shape.link_maps(self.model)[self._links]  # (B, 3, 3)
+            L, off_t = S @ L, S @ off_t
         R = link_R @ L
-        t = (link_R @ self._offsets[..., 3:])[..., 0] + link_t
+        t = (link_R @ off_t)[..., 0] + link_t
         return torch.cat([R, t[..., None]], -1)
 
     def _skin(self, M: torch.Tensor) -> torch.Tensor:
@@ -96,19 +105,30 @@ class LibHandMesh:
     def _skin_local(self, theta: torch.Tensor) -> torch.Tensor:
         return self._skin(self.bone_transforms(theta, local=True))
 
-    def pose(self, theta, scale: float | None = None) -> torch.Tensor:
+    def pose(self, theta, scale: float | None = None, shape=None) -> torch.Tensor:
         """Posed vertices, mm, camera frame.  theta (26,) -> (V, 3); (N, 26) -> (N, V, 3).  float32.
 
-        ``scale`` defaults to the model's global scale."""
+        ``scale`` defaults to the model's global scale; ``shape``: an optional HandShape."""
         theta = torch.as_tensor(theta)
         single = theta.ndim == 1
         th = theta.reshape(-1, NUM_DOF)
         s = self.model.scale if scale is None else float(scale)
         with torch.no_grad():
-            v = self._skin(self.bone_transforms(th, s))
+            v = self._skin(self.bone_transforms(th, s, shape=shape))
         return v[0] if single else v
 
-    def pose_joints(self, theta, scale: float | None = None) -> torch.Tensor:
+    def shaped_rest_vertices(self, shape=None) -> np.ndarray:
+        """(V, 3) the bind pose in the unit-hand palm frame with ``shape`` applied (cached per shape)."""
+        if shape is None or shape.is_identity:
+            return self.rest_vertices
+        cache = self.__dict__.setdefault("_rest_cache", {})
+        if shape not in cache:
+            with torch.no_grad():
+                M = self.bone_transforms(torch.as_tensor(self.retarget.theta0[None]), local=True, shape=shape)
+                cache[shape] = self._skin(M).double()[0].numpy()
+        return cache[shape]
+
+    def pose_joints(self, theta, scale: float | None = None, shape=None) -> torch.Tensor:
         """LibHand's own joints carried by the skinning transforms, (N, 21, 3) or (21, 3), our order.
 
         Each joint is moved by the bone it is the head of (wrist: metacarpals; tips: the distal bone),
@@ -125,7 +145,7 @@ class LibHandMesh:
             owner += [b[0], b[1], b[2], b[2]]
         col = {int(b): i for i, b in enumerate(self._bones)}
         with torch.no_grad():
-            M = self.bone_transforms(th, s)[:, [col[b] for b in owner]]  # (N, 21, 3, 4)
+            M = self.bone_transforms(th, s, shape=shape)[:, [col[b] for b in owner]]  # (N, 21, 3, 4)
             out = (M[..., :3] @ J[None, :, :, None])[..., 0] + M[..., 3]
         return (out[0] if single else out).float()
 

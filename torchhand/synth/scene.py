@@ -34,6 +34,7 @@ from .noise import NoiseConfig, apply_noise, make_rng
 from .props import (BodyConfig, ObjectConfig, TableConfig, all_rays, place_body, place_object, place_table,
                     render_body, render_table)
 from .render import intrinsics, pixel_rays, rasterize
+from .shape import HandShape
 
 # label values; 0 = no depth (nothing there, lost under the band, or dropped by the sensor noise)
 HAND, FOREARM, BACKGROUND, BODY, TABLE, OBJECT = 1, 2, 3, 4, 5, 6
@@ -51,7 +52,8 @@ class SceneConfig:
     widens by ``forearm_taper`` over ``forearm_length`` (wrist to elbow) and continues straight for
     ``forearm_extension`` mm (the rest of the arm).  ``camera_name``: a ``Camera.parse`` name used when
     ``render_scene`` gets no camera.  ``max_range``: depth beyond it is not returned (0), as a sensor's
-    range limit does."""
+    range limit does.  ``shape``: a :class:`HandShape` (bone lengths, thickness) for the rendered hand;
+    its ground-truth joints are ``shaped_model(model, shape).joints(theta)``."""
 
     forearm: bool = True
     wristband: bool = True
@@ -69,6 +71,7 @@ class SceneConfig:
     near_object: ObjectConfig = field(default_factory=ObjectConfig)
     max_range: float | None = None
     camera_name: str | None = None
+    shape: HandShape | None = None
     noise: NoiseConfig = field(default_factory=NoiseConfig)
 
     @classmethod
@@ -78,13 +81,14 @@ class SceneConfig:
 
     @classmethod
     def camera(cls, camera: str = "sr305", body: bool = True, table: bool = False, near_object: bool = False,
-               noise: str | NoiseConfig | None = "structured-light", max_range: float | None = 1500.0,
-               **kw) -> "SceneConfig":
+               noise: str | NoiseConfig | None = "structured-light", shape_seed=None,
+               max_range: float | None = 1500.0, **kw) -> "SceneConfig":
         """A scene that looks like a real depth sensor: no wristband, the forearm joined to the hand and
         running ~680 mm (at scale 1) to the image border or into the body, the body 100-400 mm behind the
         hand, optional table and near object, a 640x480 camera (``camera``: 'sr305', 'primesense', or
         any ``Camera.parse`` name) and a noise model (``noise``: a ``NoiseConfig.preset`` name, where
-        'structured-light' is the camera's own, 'none' / None, or a NoiseConfig).  ``max_range``: the SR305 recordings' 1.5 m.  Other keywords
+        'structured-light' is the camera's own, 'none' / None, or a NoiseConfig).  ``shape_seed``: None
+        (the model's hand) or a seed for ``HandShape.sample`` (bones +-10 %, thickness +-15 %).  ``max_range``: the SR305 recordings' 1.5 m.  Other keywords
         override SceneConfig fields."""
         if isinstance(noise, NoiseConfig):
             nc = noise
@@ -95,7 +99,8 @@ class SceneConfig:
         base = dict(wristband=False, band_width=0.0, forearm_length=250.0, forearm_taper=1.35,
                     forearm_overlap=4.0, forearm_extension=430.0, body=BodyConfig(enabled=body),
                     table=TableConfig(enabled=table), near_object=ObjectConfig(enabled=near_object),
-                    max_range=max_range, camera_name=camera, noise=nc)
+                    max_range=max_range, camera_name=camera, noise=nc,
+                    shape=None if shape_seed is None else HandShape.sample(shape_seed))
         base.update(kw)
         return cls(**base)
 
@@ -127,13 +132,13 @@ def _section(points: np.ndarray, y: float, half: float = 2.0):
     return (lo + hi) / 2, (hi - lo) / 2
 
 
-def forearm_tube(mesh: LibHandMesh, cfg: SceneConfig, segments: int = 48, rings: int = 12):
+def forearm_tube(mesh: LibHandMesh, cfg: SceneConfig, segments: int = 48, rings: int = 12, shape=None):
     """Vertices (K, 3) in the unit-hand palm frame and outward faces (M, 3) of the forearm tube (closed at
     its far end).  It starts ``forearm_overlap`` mm before the band's near edge with the stub's
     cross-section there; past ``forearm_length`` it runs straight on for ``forearm_extension`` mm in
     rings 20 mm apart (short triangles, so that the z-buffer's near-plane cut of an arm reaching toward
     the camera removes little)."""
-    rest = mesh.rest_vertices[mesh.stub]
+    rest = mesh.shaped_rest_vertices(shape)[mesh.stub]
     y0 = cfg.band_start - cfg.forearm_overlap
     span = cfg.band_width if cfg.band_width > 0 else 25.0  # how much of the stub gives its direction
     top = min(y0 + span, rest[:, 1].max() - 2.0)
@@ -172,16 +177,18 @@ def forearm_tube(mesh: LibHandMesh, cfg: SceneConfig, segments: int = 48, rings:
     return verts, faces
 
 
-def _scene_geometry(mesh: LibHandMesh, cfg: SceneConfig):
-    """Hand faces cut at the band's far edge, forearm vertices (palm frame) and faces; cached on the mesh."""
+def _scene_geometry(mesh: LibHandMesh, cfg: SceneConfig, shape=None):
+    """Hand faces cut at the band's far edge, forearm vertices (palm frame) and faces; cached on the mesh.
+    The cut is made on the plain bind pose (the same faces whatever the shape); the tube takes the shaped
+    wrist's cross-section."""
     key = (cfg.band_start, cfg.band_width, cfg.forearm, cfg.forearm_length, cfg.forearm_taper, cfg.forearm_overlap,
-           cfg.forearm_extension)
+           cfg.forearm_extension, shape)
     cache = mesh.__dict__.setdefault("_scene_cache", {})
     if key not in cache:
         far = mesh.rest_vertices[:, 1] > cfg.band_start + cfg.band_width
         hand_faces = mesh.faces[~far[mesh.faces].any(1)]
         if cfg.forearm:
-            fv, ff = forearm_tube(mesh, cfg)
+            fv, ff = forearm_tube(mesh, cfg, shape=shape)
         else:
             fv, ff = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
         cache[key] = (hand_faces, fv, ff)
@@ -211,8 +218,9 @@ def render_scene(theta, scale: float | None = None, camera=None, config: SceneCo
     cam = intrinsics(camera)
     rng = make_rng(seed)
     theta = torch.as_tensor(np.asarray(theta, dtype=np.float64) if not torch.is_tensor(theta) else theta).reshape(-1)
-    hand_faces, fv, ff = _scene_geometry(mesh, cfg)
-    V = mesh.pose(theta.float(), s).double().numpy()
+    shape = cfg.shape if not isinstance(cfg.shape, dict) else HandShape(**cfg.shape)
+    hand_faces, fv, ff = _scene_geometry(mesh, cfg, shape)
+    V = mesh.pose(theta.float(), s, shape=shape).double().numpy()
     Rg, t = _palm_transform(theta)
     hand_v = V[np.unique(hand_faces)]
     parts = [(hand_faces, HAND)]
