@@ -319,3 +319,19 @@ def test_camera_preset_with_shape_seed(mesh, ref):
     plain = render_scene(_pose(ref), SCALE, config=SceneConfig.camera("sr305", noise=None), seed=0, mesh=mesh)
     assert (fr.labels == HAND).sum() > 2000
     assert ((fr.labels == HAND) != (plain.labels == HAND)).sum() > 200  # a visibly different hand
+
+
+def test_scene_config_from_yaml_dict():
+    """The camera preset round-trips through a plain dict (what a YAML file holds)."""
+    from dataclasses import asdict
+
+    from torchhand.config import from_dict
+
+    cfg = SceneConfig.camera("primesense", table=True, noise="time-of-flight", shape_seed=2)
+    back = from_dict(SceneConfig, asdict(cfg))
+    assert back.table.enabled and back.noise == cfg.noise and back.camera_name == "primesense"
+    assert back.shape == asdict(cfg.shape)  # left a dict by from_dict; render_scene turns it into a HandShape
+    with pytest.raises(ValueError, match="unknown"):
+        from_dict(SceneConfig, {"bodyy": {}})
+    with pytest.raises(ValueError, match="noise preset"):
+        SceneConfig.camera(noise="lidar")

@@ -23,8 +23,11 @@ Effects, applied in this order to a depth map in mm (0 = no depth):
    steps of ``disparity_step`` pixels (``fb`` = focal length x baseline, px mm), so the depth step grows
    with depth squared, ``step(d) = disparity_step * d^2 / fb``;
 5. **quantisation** to ``quant_step`` mm (the output's depth unit);
-6. **holes**: ``hole_density`` holes per 10^4 pixels with depth, each a disc of radius uniform in
-   ``hole_radius`` pixels, lose their depth (specular spots, dark or grazing surfaces).
+6. **holes**: discs of radius uniform in ``hole_radius`` pixels lose their depth (specular spots, dark or
+   grazing surfaces), centred on pixels with depth with a density per 10^4 pixels of
+   ``hole_density + hole_edge_density * exp(-dist / hole_edge_scale)``, ``dist`` the pixel's distance to
+   the nearest large empty region (> 200 px: the silhouette against nothing), as on the SR305, where
+   holes crowd along silhouettes.
 
 ``NoiseConfig.preset(name)`` gives the named sensor models ("structured-light", "time-of-flight"); every
 number there is documented in ``docs/synthetic-scenes.md`` with its source or measurement.
@@ -64,6 +67,8 @@ class NoiseConfig:
     holes: bool = False
     hole_density: float = 0.0
     hole_radius: tuple[float, float] = (1.0, 3.0)
+    hole_edge_density: float = 0.0
+    hole_edge_scale: float = 6.0
 
     @classmethod
     def off(cls) -> "NoiseConfig":
@@ -107,11 +112,11 @@ NOISE_PRESETS = {
     "sr305": dict(
         sigma_a=0.0, sigma_b=3.6e-7, quant_step=0.124987, projector_shadow=True, projector_side=-1,
         focal_baseline=476.0 * 95.0, edge_dropout_prob=0.05, jump_dropout_width=2.5, flying_prob=0.03,
-        holes=True, hole_density=4.7, hole_radius=(0.0, 1.8)),
+        holes=True, hole_density=0.7, hole_edge_density=34.0, hole_edge_scale=6.0, hole_radius=(0.0, 1.8)),
     "primesense": dict(
         sigma_a=0.0, sigma_b=1.6e-6, quant_step=1.0, projector_shadow=True, projector_side=1,
         focal_baseline=580.0 * 75.0, disparity_quant=True, disparity_step=0.125, edge_dropout_prob=0.05,
-        jump_dropout_width=2.5, flying_prob=0.03, holes=True, hole_density=4.7, hole_radius=(0.0, 1.8)),
+        jump_dropout_width=2.5, flying_prob=0.03, holes=True, hole_density=0.7, hole_edge_density=34.0, hole_edge_scale=6.0, hole_radius=(0.0, 1.8)),
     "time-of-flight": dict(
         sigma_a=0.8, sigma_b=1.0e-6, quant_step=1.0, edge_dropout_prob=0.15, flying_prob=0.35,
         flying_tail=150.0, holes=True, hole_density=1.0, hole_radius=(0.0, 1.0)),
@@ -198,8 +203,8 @@ def apply_noise(depth: np.ndarray, config: NoiseConfig | None = None, seed=None)
             out = np.where(valid & (disp > 0), cfg.focal_baseline / np.where(disp > 0, disp, 1.0), 0.0)
     if cfg.quantize and cfg.quant_step > 0:
         out = np.where(valid, np.round(out / cfg.quant_step) * cfg.quant_step, 0.0)
-    if cfg.holes and cfg.hole_density > 0:
-        out = punch_holes(out, cfg.hole_density, cfg.hole_radius, rng)
+    if cfg.holes and (cfg.hole_density > 0 or cfg.hole_edge_density > 0):
+        out = punch_holes(out, cfg.hole_density, cfg.hole_radius, rng, cfg.hole_edge_density, cfg.hole_edge_scale)
     out[out < 0] = 0.0
     return out.astype(np.float32)
 
@@ -225,15 +230,22 @@ def projector_shadow(depth: np.ndarray, focal_baseline: float, side: int = -1, t
     return valid & (shadow[:, ::-1] if side > 0 else shadow)
 
 
-def punch_holes(depth: np.ndarray, density: float, radius, rng: np.random.Generator) -> np.ndarray:
-    """Zero discs of radius U(radius) px centred on Poisson(density * valid / 1e4) random valid pixels."""
-    ys, xs = np.nonzero(depth > 0)
-    n = rng.poisson(density * len(ys) / 1e4) if len(ys) else 0
-    if n == 0:
+def punch_holes(depth: np.ndarray, density: float, radius, rng: np.random.Generator, edge_density: float = 0.0,
+                edge_scale: float = 6.0, big_empty: int = 200) -> np.ndarray:
+    """Zero discs of radius U(radius) px centred on pixels with depth, each one a centre with probability
+    ``(density + edge_density * exp(-dist / edge_scale)) / 1e4`` (see the module docstring, effect 6)."""
+    valid = depth > 0
+    p = np.full(depth.shape, density / 1e4)
+    if edge_density > 0:
+        n, lab, stats, _ = cv2.connectedComponentsWithStats((~valid).astype(np.uint8), connectivity=4)
+        big = np.isin(lab, np.flatnonzero(stats[:, cv2.CC_STAT_AREA] > big_empty)) & ~valid
+        dist = cv2.distanceTransform((~big).astype(np.uint8), cv2.DIST_L2, 3)
+        p = p + edge_density / 1e4 * np.exp(-dist / edge_scale)
+    ys, xs = np.nonzero(valid & (rng.random(depth.shape) < p))
+    if len(ys) == 0:
         return depth
-    pick = rng.integers(0, len(ys), n)
-    r = rng.uniform(float(radius[0]), float(radius[1]), n)
+    r = rng.uniform(float(radius[0]), float(radius[1]), len(ys))
     mask = np.zeros(depth.shape, dtype=np.uint8)
-    for y, x, rr in zip(ys[pick], xs[pick], r):  # n is a few dozen per frame
+    for y, x, rr in zip(ys, xs, r):  # a few dozen per frame
         cv2.circle(mask, (int(x), int(y)), int(round(rr)), 1, thickness=-1)
     return np.where(mask > 0, 0.0, depth)

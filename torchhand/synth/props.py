@@ -162,7 +162,7 @@ class ObjectConfig:
     enabled: bool = False
     kind: str = "random"  # "box", "cylinder", "sphere" or "random"
     nearer: tuple[float, float] = (20.0, 100.0)
-    size: tuple[float, float] = (60.0, 160.0)
+    size: tuple[float, float] = (50.0, 120.0)
     margin: int = 8
 
 

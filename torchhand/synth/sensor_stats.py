@@ -13,6 +13,7 @@ Each function takes one depth map (H, W) in mm (0 = no depth) and returns plain 
 - :func:`silhouette_dropout`: the fraction of missing pixels in the 2-pixel band inside the outline of the
   morphologically closed foreground (ragged silhouettes);
 - :func:`enclosed_holes`: areas of the empty components enclosed by depth (random holes);
+- :func:`hole_distance_counts`: the hole density by distance to the silhouette (holes crowd along it);
 - :func:`noise_sigma`: the depth noise, as plane-fit residuals of small flat blocks, per depth bin;
 - :func:`value_gaps`: how the depth values present are spaced (quantisation).
 """
@@ -80,6 +81,24 @@ def enclosed_holes(depth: np.ndarray, max_area: int = 200) -> dict:
     return dict(areas=np.array(areas, dtype=np.int64), valid=int(valid.sum()))
 
 
+HOLE_BINS = (0, 3, 6, 10, 20, 40, 10_000)
+
+
+def hole_distance_counts(depth: np.ndarray, big_empty: int = 200, bins=HOLE_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """Small empty components (<= ``big_empty`` px) binned by their centroid's distance (px) to the nearest
+    large empty region (the silhouette against nothing), and the pixels with depth in the same bins:
+    (holes (B,), pixels (B,)); holes / pixels * 1e4 is the hole density per distance bin."""
+    valid = np.asarray(depth) > 0
+    n, lab, st, _ = cv2.connectedComponentsWithStats((~valid).astype(np.uint8), connectivity=4)
+    area = st[:, cv2.CC_STAT_AREA]
+    big = np.isin(lab, np.flatnonzero(area > big_empty)) & ~valid
+    dt = cv2.distanceTransform((~big).astype(np.uint8), cv2.DIST_L2, 3)
+    small = (~valid) & ~big
+    n2, _, _, cen = cv2.connectedComponentsWithStats(small.astype(np.uint8), connectivity=4)
+    dh = np.array([dt[int(y), int(x)] for x, y in cen[1:]]) if n2 > 1 else np.zeros(0)
+    return np.histogram(dh, bins)[0], np.histogram(dt[valid], bins)[0]
+
+
 def noise_sigma(depth: np.ndarray, bins=(300, 400, 500, 600, 700, 800, 900, 1000), patch: int = 7,
                 flat: float = 30.0) -> dict:
     """Depth noise std (mm) per depth bin: the residual of a least-squares plane through each
@@ -124,6 +143,7 @@ def summarise(depths, unit: float = 0.125) -> dict:
         for k, (s, n) in noise_sigma(d).items():
             sig.setdefault(k, []).append((s, n))
     big = inv > 2.5e-4  # hand-over-body jumps (e.g. 550 over 700 mm)
+    hc = np.sum([hole_distance_counts(d) for d in depths], axis=0)  # (2, B)
     return dict(
         frames=len(depths),
         gap_count_per_frame=float(len(width) / len(depths)),
@@ -136,6 +156,8 @@ def summarise(depths, unit: float = 0.125) -> dict:
         holes_per_1e4_valid=float(len(areas) / valid * 1e4),
         hole_area_median=float(np.median(areas)) if len(areas) else None,
         hole_area_p90=float(np.percentile(areas, 90)) if len(areas) else None,
+        holes_per_1e4_by_silhouette_distance={f"{lo}-{hi}px": float(h / max(v, 1) * 1e4) for lo, hi, h, v in
+                                              zip(HOLE_BINS[:-1], HOLE_BINS[1:], hc[0], hc[1])},
         noise_sigma_mm={k: float(np.average([s for s, _ in v], weights=[n for _, n in v])) for k, v in sorted(sig.items())},
         value_gap_units_500_700=float(np.nanmedian([value_gaps(d, unit, 500, 700) for d in depths])),
         value_gap_units_700_1000=float(np.nanmedian([value_gaps(d, unit, 700, 1000) for d in depths])),
