@@ -28,8 +28,8 @@ def label(img: np.ndarray, text: str) -> np.ndarray:
 
 def main(sr305: str, out: str) -> None:
     real = read_depth(Path(sr305) / "20210326-230536_110.png", depth_unit_mm=0.124987)
-    model = HandModel(scale=1.0)
-    th = model.rest_pose((-20.0, -30.0, 560.0))
+    model = HandModel(scale=1.1)
+    th = model.rest_pose((-20.0, -30.0, 520.0))
     th[3:6] = torch.tensor([0.2, 0.3, 1.2])  # palm to the camera, fingers up and right, arm down-left
     th[6:] = torch.tensor([0.25, 0.1, 0.1, 0.05, 0.05, 0.05, 0.05, 0.0, -0.15, 0.1, 0.1, 0.05, -0.3, 0.15, 0.1, 0.05,
                            0.3, 0.1, 0.1, 0.1])
@@ -38,7 +38,7 @@ def main(sr305: str, out: str) -> None:
     for name, cfg, seed in [("synthetic: sr305 noise, body", SceneConfig.camera("sr305"), 1),
                             ("+ table, near object, shape", SceneConfig.camera("sr305", table=True, near_object=True,
                                                                              shape_seed=3), 4)]:
-        fr = render_scene(th, 1.0, camera=Camera.sr305(), config=cfg, seed=seed)
+        fr = render_scene(th, 1.1, camera=Camera.sr305(), config=cfg, seed=seed)
         panels.append(label(colour(fr.depth), name))
     img = np.concatenate(panels, 1)
     cv2.imwrite(out, cv2.resize(img, (img.shape[1] // 2, img.shape[0] // 2), interpolation=cv2.INTER_AREA))

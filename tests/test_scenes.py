@@ -8,7 +8,7 @@ import torch
 
 from torchhand.sensing.camera import Camera
 from torchhand.synth.mesh import LibHandMesh
-from torchhand.synth.props import ray_ellipsoid
+from torchhand.synth.props import render_body
 from torchhand.synth.scene import BODY, FOREARM, HAND, OBJECT, TABLE, SceneConfig, render_scene
 
 DATA = Path(__file__).parent / "data"
@@ -75,7 +75,7 @@ def test_camera_scene_body_behind_hand(camera_frame):
     hand_d = fr.clean[fr.labels == HAND]
     # the torso on the hand's centroid ray sits gap behind the hand's farthest vertex, which is behind
     # every visible hand pixel by less than the hand's thickness (~45 mm at scale 1.1)
-    hit = ray_ellipsoid(pl.ray[None], pl.torso_centre, SceneConfig().body.torso_radii)[0]
+    hit = render_body(SceneConfig().body, pl, pl.ray[None])[0]
     assert pl.gap <= hit - hand_d.max() <= pl.gap + 45.0
     # body pixels around the hand are 100-400 mm (plus the torso's curvature) behind it
     ring = cv2.dilate((fr.labels == HAND).astype(np.uint8), np.ones((41, 41), np.uint8)).astype(bool) & body
@@ -92,7 +92,7 @@ def test_body_gap_range_is_respected(mesh, ref):
     gaps = []
     for seed in range(40):
         pl = place_body(cfg.body, V, np.random.default_rng(seed))
-        hit = ray_ellipsoid(pl.ray[None], pl.torso_centre, cfg.body.torso_radii)[0]
+        hit = render_body(cfg.body, pl, pl.ray[None])[0]
         assert hit == pytest.approx(V[:, 2].max() + pl.gap, abs=1e-6)
         gaps.append(pl.gap)
     assert 100 <= min(gaps) < 150 and 350 < max(gaps) <= 400

@@ -28,27 +28,31 @@ def _uniform(rng: np.random.Generator, lo_hi) -> float:
 
 @dataclass
 class BodyConfig:
-    """A torso (ellipsoid) and a head (ellipsoid above it) behind the hand.
+    """A torso and a head behind the hand.
 
-    The torso's front surface, on the view ray through the hand's centroid, lies ``gap`` mm behind the
-    hand's farthest vertex (uniform in the range).  The hand ray meets the torso at a point offset from the
-    torso's centre by (``offset_x``, ``offset_y``) mm in x and y (the hand is held in front of the chest, to
-    the side and above the centre); offsets that would put the ray outside the torso are redrawn.
-    Sizes: an adult torso ~440 mm wide at the shoulders, ~240 mm deep; head ~150 x 210 x 190 mm.
+    The torso is an upright elliptic cylinder (``torso_width`` x ``torso_depth`` mm across) running down
+    out of the image, closed at the top by half an ellipsoid ``shoulder_cap`` mm high (rounded shoulders);
+    the head an ellipsoid (``head_radii``) above it.  The torso's front surface, on the view ray through
+    the hand's centroid, lies ``gap`` mm behind the hand's farthest vertex; that ray meets the torso
+    ``offset_x`` mm beside its axis and ``shoulder_drop`` mm below the shoulder line (the hand held in
+    front of the chest).  Sizes of an adult: ~400 mm across the shoulders, ~240 mm deep; head
+    ~150 x 210 x 190 mm.  Each range is drawn uniformly.
     """
 
     enabled: bool = False
     gap: tuple[float, float] = (100.0, 400.0)
-    torso_radii: tuple[float, float, float] = (220.0, 380.0, 120.0)
+    torso_width: float = 400.0
+    torso_depth: float = 240.0
+    shoulder_cap: float = 110.0
     offset_x: tuple[float, float] = (-120.0, 120.0)
-    offset_y: tuple[float, float] = (-250.0, -60.0)
+    shoulder_drop: tuple[float, float] = (40.0, 300.0)
     head: bool = True
     head_radii: tuple[float, float, float] = (75.0, 105.0, 95.0)
 
 
 @dataclass
 class BodyPlacement:
-    torso_centre: np.ndarray  # (3,)
+    torso_centre: np.ndarray  # (3,): the torso's axis at the shoulder line (x, y_shoulder, z)
     head_centre: np.ndarray | None
     gap: float  # mm, body surface behind the hand's farthest vertex along the centroid ray
     ray: np.ndarray  # (3,) the centroid's ray (z = 1)
@@ -70,37 +74,55 @@ def ray_ellipsoid(rays: np.ndarray, centre, radii) -> np.ndarray:
     return np.where(np.isfinite(t) & (t > 0), t, np.inf)
 
 
+def ray_torso(rays: np.ndarray, top, width: float, depth: float, cap: float) -> np.ndarray:
+    """Depth of the first hit of rays (P, 3), z = 1, on the torso: the elliptic cylinder about the vertical
+    axis through ``top`` = (x, y_shoulder, z) below the shoulder line (y >= y_shoulder, camera y down)
+    and the half ellipsoid above it; inf where they miss."""
+    cx, ys, cz = (float(v) for v in top)
+    rx, rz = width / 2, depth / 2
+    # cylinder: ((t rx_ - cx) / rx)^2 + ((t - cz) / rz)^2 = 1 for rays with z = 1
+    ax, az = rays[:, 0] / rx, rays[:, 2] / rz
+    A = ax * ax + az * az
+    B = -2.0 * (ax * cx / rx + az * cz / rz)
+    C = (cx / rx) ** 2 + (cz / rz) ** 2 - 1.0
+    disc = B * B - 4 * A * C
+    with np.errstate(invalid="ignore"):
+        t = (-B - np.sqrt(np.where(disc >= 0, disc, np.nan))) / (2 * A)
+    cyl = np.where(np.isfinite(t) & (t > 0) & (t * rays[:, 1] >= ys), t, np.inf)
+    t2 = ray_ellipsoid(rays, (cx, ys, cz), (rx, cap, rz))
+    dome = np.where(np.isfinite(t2) & (t2 * rays[:, 1] <= ys), t2, np.inf)
+    return np.minimum(cyl, dome)
+
+
 def place_body(cfg: BodyConfig, hand_vertices: np.ndarray, rng: np.random.Generator) -> BodyPlacement:
-    """hand_vertices (V, 3) camera frame -> the torso and head centres."""
+    """hand_vertices (V, 3) camera frame -> the torso and head placement."""
     cen = hand_vertices.mean(0)
     ray = cen / cen[2]
     gap = _uniform(rng, cfg.gap)
     z_body = hand_vertices[:, 2].max() + gap
-    rx, ry, rz = (float(v) for v in cfg.torso_radii)
-    for _ in range(100):
-        ox, oy = _uniform(rng, cfg.offset_x), _uniform(rng, cfg.offset_y)
-        q = (ox / rx) ** 2 + (oy / ry) ** 2
-        if q < 0.8:
-            break
-    else:
-        raise ValueError(f"body offsets {cfg.offset_x}, {cfg.offset_y} fall outside the torso {cfg.torso_radii}")
+    rx, rz = cfg.torso_width / 2, cfg.torso_depth / 2
+    ox = _uniform(rng, cfg.offset_x)
+    if abs(ox) >= 0.9 * rx:
+        raise ValueError(f"body offset_x {cfg.offset_x} reaches beyond the torso's half width {rx}")
     p = ray * z_body
-    c = p - np.array([ox, oy, -rz * np.sqrt(1 - q)])
-    # the ray may meet the curved torso a little before p: slide the torso along the ray (which moves the
+    top = np.array([p[0] - ox, p[1] - _uniform(rng, cfg.shoulder_drop), p[2] + rz * np.sqrt(1 - (ox / rx) ** 2)])
+    # the oblique ray may meet the torso a little before p: slide the torso along the ray (which moves the
     # hit point by the same amount in z, since the ray has z = 1) until it meets it exactly at z_body
-    for _ in range(3):
-        hit = ray_ellipsoid(ray[None], c, cfg.torso_radii)[0]
-        c = c + (z_body - hit) * ray
+    for _ in range(4):
+        hit = ray_torso(ray[None], top, cfg.torso_width, cfg.torso_depth, cfg.shoulder_cap)[0]
+        if not np.isfinite(hit):
+            break
+        top = top + (z_body - hit) * ray
     head = None
     if cfg.head:
         hr = np.asarray(cfg.head_radii, dtype=np.float64)
-        head = c + np.array([0.0, -(ry + 0.6 * hr[1]), -0.2 * rz])
-    return BodyPlacement(c, head, gap, ray)
+        head = top + np.array([0.0, -(0.6 * cfg.shoulder_cap + 0.9 * hr[1]), 0.0])
+    return BodyPlacement(top, head, gap, ray)
 
 
 def render_body(cfg: BodyConfig, pl: BodyPlacement, rays: np.ndarray) -> np.ndarray:
     """rays (P, 3) -> depth (P,) of the body, inf where it is not seen."""
-    d = ray_ellipsoid(rays, pl.torso_centre, cfg.torso_radii)
+    d = ray_torso(rays, pl.torso_centre, cfg.torso_width, cfg.torso_depth, cfg.shoulder_cap)
     if pl.head_centre is not None:
         d = np.minimum(d, ray_ellipsoid(rays, pl.head_centre, cfg.head_radii))
     return d
