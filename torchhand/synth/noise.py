@@ -16,8 +16,9 @@ Effects, applied in this order to a depth map in mm (0 = no depth):
    ``d_far = d + flying_tail``.  Pixels on the far side of a jump fly toward the near side the same way.
 2. **edge dropout**: a pixel on either side of a discontinuity is lost (0) with probability
    ``edge_dropout_prob`` (missing pixels along silhouettes); with ``jump_dropout_width`` > 0, pixels
-   closer than ``jump_dropout_width * U(0.5, 1.5)`` pixels to a jump of more than ``edge_jump`` mm between
-   two surfaces are lost too (the wider bands real sensors leave where a hand passes over the body);
+   closer than ``jump_dropout_width * U(0.5, 1.5)`` pixels (the factor varying smoothly along the edge)
+   to a jump of more than ``edge_jump`` mm between two surfaces are lost too (the wider bands real
+   sensors leave where a hand passes over the body);
 3. **depth noise**: Gaussian, ``sigma = sigma_a + sigma_b * d^2`` (d in mm);
 4. **disparity quantisation** (structured light): depth comes from a disparity ``fb / d`` measured in
    steps of ``disparity_step`` pixels (``fb`` = focal length x baseline, px mm), so the depth step grows
@@ -98,9 +99,9 @@ class NoiseConfig:
 # - "sr305": measured on the 19 bundled SR305 frames with sensor_stats.py (noise sigma 0.14/0.16/0.22/0.29 mm
 #   at 500/600/700/800 mm -> 3.6e-7 d^2; every 0.125 mm depth count occurs, so no coarser quantisation is
 #   visible; zero runs beside a nearer surface 23 px on its right vs 9 px on its left for hand-over-body
-#   jumps -> a projector on the camera's left, effective f*b = 476 x 95 px mm; 5.4 enclosed holes per 1e4
-#   pixels with depth, median area 2 px); the edge parameters are fitted so the same statistics of renders
-#   match.
+#   jumps -> a projector on the camera's left; holes 28 per 1e4 px within 3 px of the silhouette, 0.66
+#   beyond 40 px, median area 2 px); the shadow's f*b (476 x 85 px mm), the dropout and the hole densities
+#   are fitted so the same statistics of renders match (docs/synthetic-scenes.md has both).
 # - "primesense": Kinect v1 / PrimeSense geometry: f ~ 580 px, projector-camera baseline 75 mm (on the
 #   camera's +x side), 1/8-pixel disparity steps, so the depth step is 2.9 mm at 1 m and ~7 cm at 5 m, and
 #   a random error growing with d^2 to ~4 cm at 5 m (Khoshelham & Elberink, Sensors 12(2), 2012); OpenNI
@@ -111,12 +112,13 @@ class NoiseConfig:
 NOISE_PRESETS = {
     "sr305": dict(
         sigma_a=0.0, sigma_b=3.6e-7, quant_step=0.124987, projector_shadow=True, projector_side=-1,
-        focal_baseline=476.0 * 95.0, edge_dropout_prob=0.05, jump_dropout_width=2.5, flying_prob=0.03,
-        holes=True, hole_density=0.7, hole_edge_density=34.0, hole_edge_scale=6.0, hole_radius=(0.0, 1.8)),
+        focal_baseline=476.0 * 85.0, edge_dropout_prob=0.04, jump_dropout_width=2.5, flying_prob=0.03,
+        holes=True, hole_density=0.7, hole_edge_density=30.0, hole_edge_scale=6.0, hole_radius=(0.0, 1.8)),
     "primesense": dict(
         sigma_a=0.0, sigma_b=1.6e-6, quant_step=1.0, projector_shadow=True, projector_side=1,
-        focal_baseline=580.0 * 75.0, disparity_quant=True, disparity_step=0.125, edge_dropout_prob=0.05,
-        jump_dropout_width=2.5, flying_prob=0.03, holes=True, hole_density=0.7, hole_edge_density=34.0, hole_edge_scale=6.0, hole_radius=(0.0, 1.8)),
+        focal_baseline=580.0 * 75.0, disparity_quant=True, disparity_step=0.125, edge_dropout_prob=0.04,
+        jump_dropout_width=2.5, flying_prob=0.03, holes=True, hole_density=0.7, hole_edge_density=30.0,
+        hole_edge_scale=6.0, hole_radius=(0.0, 1.8)),
     "time-of-flight": dict(
         sigma_a=0.8, sigma_b=1.0e-6, quant_step=1.0, edge_dropout_prob=0.15, flying_prob=0.35,
         flying_tail=150.0, holes=True, hole_density=1.0, hole_radius=(0.0, 1.0)),
@@ -191,7 +193,12 @@ def apply_noise(depth: np.ndarray, config: NoiseConfig | None = None, seed=None)
             if cfg.jump_dropout_width > 0:
                 jumps = (near & (d_far > 0)) | far  # between two surfaces, not against empty space
                 dist = cv2.distanceTransform((~jumps).astype(np.uint8), cv2.DIST_L2, 3)
-                drop |= valid & (dist < cfg.jump_dropout_width * rng.uniform(0.5, 1.5, out.shape))
+                # the band's width varies smoothly along the edge (a coarse random field, 8 px cells,
+                # interpolated), not pixel by pixel: real bands have ragged but coherent borders
+                h, w = out.shape
+                coarse = rng.uniform(0.5, 1.5, (h // 8 + 2, w // 8 + 2)).astype(np.float32)
+                width = cv2.resize(coarse, (w + 16, h + 16), interpolation=cv2.INTER_LINEAR)[8:8 + h, 8:8 + w]
+                drop |= valid & (dist < cfg.jump_dropout_width * width)
             out[drop] = 0.0
             valid = valid & ~drop
     if cfg.depth_noise:

@@ -86,11 +86,11 @@ def ray_torso(rays: np.ndarray, top, width: float, depth: float, cap: float) -> 
     B = -2.0 * (ax * cx / rx + az * cz / rz)
     C = (cx / rx) ** 2 + (cz / rz) ** 2 - 1.0
     disc = B * B - 4 * A * C
-    with np.errstate(invalid="ignore"):
-        t = (-B - np.sqrt(np.where(disc >= 0, disc, np.nan))) / (2 * A)
-    cyl = np.where(np.isfinite(t) & (t > 0) & (t * rays[:, 1] >= ys), t, np.inf)
     t2 = ray_ellipsoid(rays, (cx, ys, cz), (rx, cap, rz))
-    dome = np.where(np.isfinite(t2) & (t2 * rays[:, 1] <= ys), t2, np.inf)
+    with np.errstate(invalid="ignore"):  # inf * 0 on misses: masked by isfinite
+        t = (-B - np.sqrt(np.where(disc >= 0, disc, np.nan))) / (2 * A)
+        cyl = np.where(np.isfinite(t) & (t > 0) & (t * rays[:, 1] >= ys), t, np.inf)
+        dome = np.where(np.isfinite(t2) & (t2 * rays[:, 1] <= ys), t2, np.inf)
     return np.minimum(cyl, dome)
 
 

@@ -14,6 +14,7 @@ every length below is multiplied by the global scale):
 - an optional background plane, fronto-parallel at ``background_depth`` mm (optionally tilted);
 - optional props (``props.py``): a body (torso and head) behind the hand, a table below it, an object
   nearer to the camera than the hand elsewhere in the image, placed at random from the seed;
+- an optional hand shape (``shape.py``): bone lengths and thickness that are not the model's;
 - sensor noise (``noise.py``), each effect switchable, seeded.
 
 ``SceneConfig.camera(...)`` is the preset that looks like a real sensor: no wristband (the forearm joins
@@ -88,8 +89,8 @@ class SceneConfig:
         hand, optional table and near object, a 640x480 camera (``camera``: 'sr305', 'primesense', or
         any ``Camera.parse`` name) and a noise model (``noise``: a ``NoiseConfig.preset`` name, where
         'structured-light' is the camera's own, 'none' / None, or a NoiseConfig).  ``shape_seed``: None
-        (the model's hand) or a seed for ``HandShape.sample`` (bones +-10 %, thickness +-15 %).  ``max_range``: the SR305 recordings' 1.5 m.  Other keywords
-        override SceneConfig fields."""
+        (the model's hand) or a seed for ``HandShape.sample`` (bones +-10 %, thickness +-15 %).
+        ``max_range``: the SR305 recordings' 1.5 m.  Other keywords override SceneConfig fields."""
         if isinstance(noise, NoiseConfig):
             nc = noise
         elif noise in (None, "none", "off"):

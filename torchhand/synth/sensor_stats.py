@@ -158,7 +158,8 @@ def summarise(depths, unit: float = 0.125) -> dict:
         hole_area_p90=float(np.percentile(areas, 90)) if len(areas) else None,
         holes_per_1e4_by_silhouette_distance={f"{lo}-{hi}px": float(h / max(v, 1) * 1e4) for lo, hi, h, v in
                                               zip(HOLE_BINS[:-1], HOLE_BINS[1:], hc[0], hc[1])},
-        noise_sigma_mm={k: float(np.average([s for s, _ in v], weights=[n for _, n in v])) for k, v in sorted(sig.items())},
+        noise_sigma_mm={k: float(np.average([s for s, _ in v], weights=[n for _, n in v]))
+                        for k, v in sorted(sig.items())},
         value_gap_units_500_700=float(np.nanmedian([value_gaps(d, unit, 500, 700) for d in depths])),
         value_gap_units_700_1000=float(np.nanmedian([value_gaps(d, unit, 700, 1000) for d in depths])),
     )
