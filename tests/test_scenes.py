@@ -252,9 +252,15 @@ def test_synth_cli_camera_scene_writes_camera_and_masks(tmp_path):
     assert abs(sub.joints[:, 0, 2].mean() - 600) < 1.0  # moved along the rays to the asked depth
     d, m = sub.depth(0), sub.hand_mask(0)
     assert m.sum() > 2000 and (d[m] > 0).all()
-    # the masked pixels lie on the hand: within ~25 mm of the nearest ground-truth joint's depth range
+    # the masked pixels lie on the hand: their median depth within the ground-truth joints' depth range
+    # widened by the hand's half thickness
     z = sub.joints[0, :, 2]
     assert z.min() - 30 < np.median(d[m]) < z.max() + 30
+    from torchhand.cli import input_camera
+
+    assert input_camera(tmp_path / "Subject1", None, 640, 480) == Camera.primesense()  # track reads camera.json
+    assert input_camera(tmp_path / "Subject1", "sr305", 640, 480) == Camera.sr305()  # unless told otherwise
+    assert input_camera(tmp_path, None, 320, 240) == Camera.msra()
 
 
 # ----------------------------------------------------------------------------------------- hand shapes
@@ -331,6 +337,9 @@ def test_scene_config_from_yaml_dict():
     back = from_dict(SceneConfig, asdict(cfg))
     assert back.table.enabled and back.noise == cfg.noise and back.camera_name == "primesense"
     assert back.shape == asdict(cfg.shape)  # left a dict by from_dict; render_scene turns it into a HandShape
+    from torchhand.synth.scene import HandShape
+
+    assert HandShape(**back.shape) == cfg.shape
     with pytest.raises(ValueError, match="unknown"):
         from_dict(SceneConfig, {"bodyy": {}})
     with pytest.raises(ValueError, match="noise preset"):

@@ -188,13 +188,7 @@ def cmd_track(a) -> int:
     if len(seq) == 0:
         raise SystemExit(f"{a.input}: no frames")
     h, w = seq[0].shape
-    spec = a.camera
-    if spec is None:  # a synthetic subject says which camera rendered it
-        from .data.msra14 import CAMERA_FILE, read_camera
-
-        folder = Path(a.input)
-        spec = read_camera(folder) if (folder / CAMERA_FILE).is_file() else "msra"
-    cam = Camera.parse(spec, w, h)
+    cam = input_camera(a.input, a.camera, w, h)
     if (cam.width, cam.height) != (w, h):
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
     from dataclasses import replace
@@ -237,6 +231,18 @@ def cmd_track(a) -> int:
     print(f"{len(seq)} frames, {1 / np.median(times):.1f} FPS (median), statuses {statuses}, allocation "
           f"{allocation()}", file=sys.stderr)
     return 0
+
+
+def input_camera(source, spec: str | None, width: int, height: int):
+    """The camera of ``torchhand track``'s input: ``spec`` when given, else the folder's camera.json (a
+    synthetic subject says which camera rendered it), else MSRA's."""
+    from .data.msra14 import CAMERA_FILE, read_camera
+    from .sensing.camera import Camera
+
+    if spec is None:
+        folder = Path(source)
+        spec = read_camera(folder) if folder.is_dir() and (folder / CAMERA_FILE).is_file() else "msra"
+    return Camera.parse(spec, width, height)
 
 
 def torch_finite(t) -> bool:
