@@ -9,6 +9,7 @@ Camera frame (OpenCV: x right, y down, z forward), mm.
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,9 +63,11 @@ def ray_ellipsoid(rays: np.ndarray, centre, radii) -> np.ndarray:
     """Depth (z) of the first intersection of rays from the origin (P, 3), z = 1, with an axis-aligned
     ellipsoid; inf where they miss or the ellipsoid is behind the camera."""
     a = np.asarray(radii, dtype=np.float64)
-    r, c = rays / a, np.asarray(centre, dtype=np.float64) / a
-    A = (r * r).sum(-1)
-    B = -2.0 * (r @ c)
+    c = np.asarray(centre, dtype=np.float64) / a
+    # column arrays: numpy reductions over a length-3 axis are several times slower
+    r0, r1, r2 = rays[:, 0] / a[0], rays[:, 1] / a[1], rays[:, 2] / a[2]
+    A = r0 * r0 + r1 * r1 + r2 * r2
+    B = -2.0 * (r0 * c[0] + r1 * c[1] + r2 * c[2])
     C = c @ c - 1.0
     disc = B * B - 4 * A * C
     with np.errstate(invalid="ignore"):
@@ -265,7 +268,10 @@ def place_object(cfg: ObjectConfig, hand_vertices: np.ndarray, cam: Intrinsics,
     return None
 
 
+@functools.lru_cache(maxsize=4)
 def all_rays(cam: Intrinsics) -> np.ndarray:
-    """(H * W, 3) rays (z = 1) of every pixel, row-major."""
+    """(H * W, 3) rays (z = 1) of every pixel, row-major (cached per camera; read-only)."""
     vv, uu = np.mgrid[0:cam.height, 0:cam.width]
-    return pixel_rays(cam, uu.ravel(), vv.ravel())
+    r = pixel_rays(cam, uu.ravel(), vv.ravel())
+    r.setflags(write=False)
+    return r

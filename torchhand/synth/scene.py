@@ -179,7 +179,8 @@ def forearm_tube(mesh: LibHandMesh, cfg: SceneConfig, segments: int = 48, rings:
 
 
 def _scene_geometry(mesh: LibHandMesh, cfg: SceneConfig, shape=None):
-    """Hand faces cut at the band's far edge, forearm vertices (palm frame) and faces; cached on the mesh.
+    """Hand faces cut at the band's far edge, forearm vertices (palm frame) and faces, the hand faces'
+    vertex indices; cached on the mesh.
     The cut is made on the plain bind pose (the same faces whatever the shape); the tube takes the shaped
     wrist's cross-section."""
     key = (cfg.band_start, cfg.band_width, cfg.forearm, cfg.forearm_length, cfg.forearm_taper, cfg.forearm_overlap,
@@ -192,7 +193,7 @@ def _scene_geometry(mesh: LibHandMesh, cfg: SceneConfig, shape=None):
             fv, ff = forearm_tube(mesh, cfg, shape=shape)
         else:
             fv, ff = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
-        cache[key] = (hand_faces, fv, ff)
+        cache[key] = (hand_faces, fv, ff, np.unique(hand_faces))
     return cache[key]
 
 
@@ -220,10 +221,10 @@ def render_scene(theta, scale: float | None = None, camera=None, config: SceneCo
     rng = make_rng(seed)
     theta = torch.as_tensor(np.asarray(theta, dtype=np.float64) if not torch.is_tensor(theta) else theta).reshape(-1)
     shape = cfg.shape if not isinstance(cfg.shape, dict) else HandShape(**cfg.shape)
-    hand_faces, fv, ff = _scene_geometry(mesh, cfg, shape)
+    hand_faces, fv, ff, hand_idx = _scene_geometry(mesh, cfg, shape)
     V = mesh.pose(theta.float(), s, shape=shape).double().numpy()
     Rg, t = _palm_transform(theta)
-    hand_v = V[np.unique(hand_faces)]
+    hand_v = V[hand_idx]
     parts = [(hand_faces, HAND)]
     if len(fv):
         parts.append((ff + len(V), FOREARM))
