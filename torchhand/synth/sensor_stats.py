@@ -11,7 +11,8 @@ Each function takes one depth map (H, W) in mm (0 = no depth) and returns plain 
   split by which side the near surface is on; a structured-light projector's shadow makes the runs on
   one side wider, growing with ``1/z_near - 1/z_far``;
 - :func:`silhouette_dropout`: the fraction of missing pixels in the 2-pixel band inside the outline of the
-  morphologically closed foreground (ragged silhouettes);
+  morphologically closed foreground (ragged silhouettes); on :func:`near_band` (the pixels within 70 mm
+  of the nearest: the hand's near side) it measures the hand's silhouette;
 - :func:`enclosed_holes`: areas of the empty components enclosed by depth (random holes);
 - :func:`hole_distance_counts`: the hole density by distance to the silhouette (holes crowd along it);
 - :func:`noise_sigma`: the depth noise, as plane-fit residuals of small flat blocks, per depth bin;
@@ -61,6 +62,21 @@ def silhouette_dropout(depth: np.ndarray, close: int = 7, band: int = 2) -> floa
     inner = cv2.erode(closed, np.ones((2 * band + 1, 2 * band + 1), np.uint8), borderType=cv2.BORDER_REPLICATE)
     strip = (closed > 0) & (inner == 0)
     return float((strip & (valid == 0)).sum() / max(strip.sum(), 1))
+
+
+def near_band(depth: np.ndarray, band: float = 70.0, skip_corner: bool = True) -> np.ndarray:
+    """The depth map kept only within ``band`` mm of its 10th-nearest pixel (the hand's near side, when
+    the hand is nearest, as in the SR305 frames; 0 elsewhere).  ``skip_corner``: ignore the image's
+    bottom-right 50 x 60 px, where sequence 231615 shows another object nearer than the hand."""
+    d = np.array(depth, dtype=np.float64)
+    probe = d.copy()
+    if skip_corner:
+        probe[-60:, -50:] = 0
+    v = probe[probe > 0]
+    if len(v) < 20:
+        return np.zeros_like(d)
+    near = np.partition(v, 10)[10]
+    return np.where((probe > 0) & (probe < near + band), d, 0.0)
 
 
 def enclosed_holes(depth: np.ndarray, max_area: int = 200) -> dict:
@@ -153,6 +169,7 @@ def summarise(depths, unit: float = 0.125) -> dict:
         gap_median_near_right_big_jump=float(np.median(width[~left & big])) if (~left & big).any() else None,
         gap_share_near_left=float(left.mean()) if len(left) else None,
         silhouette_dropout=float(np.mean([silhouette_dropout(d) for d in depths])),
+        near_band_silhouette_dropout=float(np.mean([silhouette_dropout(near_band(d)) for d in depths])),
         holes_per_1e4_valid=float(len(areas) / valid * 1e4),
         hole_area_median=float(np.median(areas)) if len(areas) else None,
         hole_area_p90=float(np.percentile(areas, 90)) if len(areas) else None,
