@@ -66,6 +66,21 @@ def test_camera_scene_arm_joins_hand_and_reaches_border(camera_frame):
     assert (arm & border).any() or ends_in_body > 0
 
 
+def test_forearm_never_ends_in_the_open(mesh, ref):
+    """Without a body the arm runs to the image border or out of the 1.5 m range, in any direction."""
+    g = torch.Generator().manual_seed(0)
+    cfg = SceneConfig.camera("sr305", body=False, noise=None)
+    for k in range(3):
+        th = _pose(ref)  # k = 0: this pose's arm points away from the camera and stays inside the image
+        if k:
+            th[3:6] = (torch.rand(3, generator=g) - 0.5) * 2.0  # arm in a random direction
+        fr = render_scene(th, SCALE, config=cfg, seed=0, mesh=mesh)
+        arm = fr.labels == FOREARM
+        border = np.zeros_like(arm)
+        border[[0, -1], :] = border[:, [0, -1]] = True
+        assert (arm & border).any() or fr.clean[arm].max() > 1400.0
+
+
 def test_camera_scene_body_behind_hand(camera_frame):
     fr = camera_frame
     pl = fr.props["body"]

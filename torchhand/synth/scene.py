@@ -85,7 +85,7 @@ class SceneConfig:
                noise: str | NoiseConfig | None = "structured-light", shape_seed=None,
                max_range: float | None = 1500.0, **kw) -> "SceneConfig":
         """A scene that looks like a real depth sensor: no wristband, the forearm joined to the hand and
-        running ~680 mm (at scale 1) to the image border or into the body, the body 100-400 mm behind the
+        running 1.55 m (at scale 1) to the image border, into the body or out of range, the body 100-400 mm behind the
         hand, optional table and near object, a 640x480 camera (``camera``: 'sr305', 'primesense', or
         any ``Camera.parse`` name) and a noise model (``noise``: a ``NoiseConfig.preset`` name, where
         'structured-light' is the camera's own, 'none' / None, or a NoiseConfig).  ``shape_seed``: None
@@ -98,7 +98,7 @@ class SceneConfig:
         else:
             nc = NoiseConfig.preset(noise, camera if isinstance(camera, str) else None)
         base = dict(wristband=False, band_width=0.0, forearm_length=250.0, forearm_taper=1.35,
-                    forearm_overlap=4.0, forearm_extension=430.0, body=BodyConfig(enabled=body),
+                    forearm_overlap=4.0, forearm_extension=1300.0, body=BodyConfig(enabled=body),
                     table=TableConfig(enabled=table), near_object=ObjectConfig(enabled=near_object),
                     max_range=max_range, camera_name=camera, noise=nc,
                     shape=None if shape_seed is None else HandShape.sample(shape_seed))
