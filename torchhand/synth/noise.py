@@ -97,9 +97,9 @@ class NoiseConfig:
 
 # The named sensor models.  Sources (docs/synthetic-scenes.md has the full table):
 # - "sr305": measured on the 19 bundled SR305 frames with sensor_stats.py (noise sigma 0.14/0.16/0.22/0.29 mm
-#   at 500/600/700/800 mm -> 3.6e-7 d^2; every 0.125 mm depth count occurs, so no coarser quantisation is
-#   visible; zero runs beside a nearer surface 23 px on its right vs 9 px on its left for hand-over-body
-#   jumps -> a projector on the camera's left; holes 28 per 1e4 px within 3 px of the silhouette, 0.66
+#   at 500/600/700/800 mm, close to d^2; sigma_b is the value whose renders measure the same; every 0.125 mm
+#   depth count occurs, so no coarser quantisation is visible; zero runs beside a nearer surface 23 px on
+#   its right vs 9 px on its left for hand-over-body jumps -> a projector on the camera's left; holes 28 per 1e4 px within 3 px of the silhouette, 0.66
 #   beyond 40 px, median area 2 px); the shadow's f*b (476 x 85 px mm), the dropout and the hole densities
 #   are fitted so the same statistics of renders match (docs/synthetic-scenes.md has both).
 # - "primesense": Kinect v1 / PrimeSense geometry: f ~ 580 px, projector-camera baseline 75 mm (on the
