@@ -291,7 +291,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--scene", choices=["wristband", "camera"], default="wristband",
                    help="wristband: the paper's set-up (band gap, short forearm, MSRA camera); camera: what a "
                         "real sensor sees (arm joined to the hand and running to the border, body behind, "
-                        "640x480, sensor noise; writes camera.json and %%06d_handmask.png)")
+                        "640x480, sensor noise; writes camera.json)")
     m.add_argument("--camera", default=None, help="msra, sr305, primesense or fx,fy,cx,cy (camera scene: sr305)")
     m.add_argument("--noise-model", default="structured-light",
                    help="camera scene's noise preset: structured-light (the camera's: sr305 measured, else "

@@ -12,7 +12,7 @@ from ..model.hand import HandModel
 from ..sensing.camera import Camera
 from .motion import sample_poses, subject1_motion
 from .noise import NoiseConfig
-from .scene import SceneConfig, render_frame, render_scene
+from .scene import SceneConfig, render_scene
 from .shape import HandShape, shaped_model
 
 
@@ -51,8 +51,8 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
     48-sphere model alone, exact depth, no noise: the cost's global minimum is the ground truth).
     scene: "wristband" (the paper's set-up, MSRA camera) or "camera" (``SceneConfig.camera``: no band,
     the arm to the border, ``body`` / ``table`` / ``near_object``, ``camera`` default 'sr305', the
-    ``noise_model`` preset); the camera scene also writes ``camera.json`` (for any camera but MSRA's)
-    and ``%06d_handmask.png`` per frame (the visible hand, after noise).  hand_depth: move the whole
+    ``noise_model`` preset).  Mesh renders also write ``%06d_handmask.png`` per frame (the visible hand,
+    after noise), and any camera but MSRA's a ``camera.json``.  hand_depth: move the whole
     sequence along the camera rays (every translation times one factor, so the motion and the image
     positions are kept) until the wrist's mean depth is this many mm (the SR305 frames: 470-690).
     shape_seed: render a hand of another shape (``HandShape.sample``: bones +-10 %, thickness +-15 %);
@@ -104,11 +104,9 @@ def synthesize_subject(out_dir: str | Path, subject: str = "Subject1", frames: s
                 with torch.no_grad():
                     centers, _ = model(poses[i][None])
                 yield render_spheres(centers.double(), model.radii.double(), cam)[0].float().numpy()
-            elif scene == "camera":
+            else:
                 fr = render_scene(poses[i], scale=scale, camera=cam, config=cfg, seed=rng)
                 yield fr.depth, fr.hand_mask
-            else:
-                yield render_frame(poses[i], scale=scale, camera=cam, config=cfg, seed=rng)
 
     is_msra = cam == Camera.msra()
     folder = write_subject(out_dir, subject, frames_iter(), joints, overwrite=overwrite,
