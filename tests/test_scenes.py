@@ -128,6 +128,10 @@ def test_near_object_is_nearer_and_apart(mesh, ref):
         assert not (ob & (alone.labels == HAND)).any()  # never over the hand
         assert ((fr.labels == HAND) == (alone.labels == HAND)).mean() > 0.999 or seed != 5
     assert found >= 3
+    # without a forearm the object is still labelled an object
+    fr = render_scene(_pose(ref), SCALE, config=SceneConfig.camera("primesense", near_object=True, noise=None,
+                                                                   forearm=False), seed=5, mesh=mesh)
+    assert (fr.labels == OBJECT).sum() > 200 and not (fr.labels == FOREARM).any()
 
 
 def test_table_below_hand(mesh, ref):

@@ -239,7 +239,7 @@ def render_scene(theta, scale: float | None = None, camera=None, config: SceneCo
     faces = np.concatenate([f for f, _ in parts]) if len(parts) > 1 else hand_faces
     depth, face = rasterize(V, faces, cam)
     depth = depth.astype(np.float64)
-    if len(parts) <= 2:
+    if [lab for _, lab in parts] in ([HAND], [HAND, FOREARM]):
         labels = np.where(face >= 0, np.where(face < len(hand_faces), HAND, FOREARM), 0).astype(np.uint8)
     else:
         bounds = np.cumsum([len(f) for f, _ in parts])
