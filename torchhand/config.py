@@ -1,6 +1,8 @@
 """Config files and dataclass <-> YAML.
 
-Configs live in the repository's top-level ``configs/``; ``TORCHHAND_CONFIG_DIR`` points elsewhere.
+The presets (``*.yaml``) and the hand model (``hand/``) are package data in ``torchhand/configs``, read
+through ``importlib.resources`` so that an installed wheel finds them; a clone's top-level ``configs/``
+is a link to that directory.  ``TORCHHAND_CONFIG_DIR`` points elsewhere.
 Every component's settings are a dataclass; ``load_config(cls, path_or_dict)`` fills one from YAML and
 rejects unknown keys, so a typo in a preset is an error instead of a silently ignored setting.
 """
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -16,18 +19,39 @@ import yaml
 T = TypeVar("T")
 
 
+def _package_configs() -> Path:
+    root = files("torchhand") / "configs"
+    # a zipped install would hand out a Traversable without a file-system path: the URDF and the
+    # sphere tables are read by path, so say so instead of failing later on a missing file
+    if not isinstance(root, Path):
+        raise FileNotFoundError(f"torchhand's configs are not on the file system ({root!r}); install the "
+                                "package unpacked (pip install), or set TORCHHAND_CONFIG_DIR")
+    return root
+
+
 def config_dir() -> Path:
+    """The directory of the presets and ``hand/``: ``TORCHHAND_CONFIG_DIR`` when set, else the package's."""
     env = os.environ.get("TORCHHAND_CONFIG_DIR")
-    if env:
-        return Path(env)
-    here = Path(__file__).resolve().parent
-    for candidate in (here.parent / "configs", here / "configs"):
-        if candidate.is_dir():
-            return candidate
-    raise FileNotFoundError(
-        "torchhand cannot find its configs/ directory; install from a clone (pip install -e .) "
-        "or set TORCHHAND_CONFIG_DIR"
-    )
+    root = Path(env) if env else _package_configs()
+    if not root.is_dir():
+        raise FileNotFoundError(f"torchhand's config directory {root} does not exist"
+                                + (" (TORCHHAND_CONFIG_DIR)" if env else "; reinstall torchhand"))
+    return root
+
+
+def source_config_dir() -> Path:
+    """Where the tools that generate configs (``model.calibrate``, ``synth.fit_spheres``) write by default:
+    ``TORCHHAND_CONFIG_DIR`` when set, else the package's directory when torchhand runs from a source
+    checkout (a ``pyproject.toml`` beside the package: the files git tracks).  From an installed package
+    it raises instead: rewriting the installed files would change every user's hand silently, and a
+    reinstall would undo it; pass an output path there."""
+    if os.environ.get("TORCHHAND_CONFIG_DIR"):
+        return config_dir()
+    root = _package_configs()
+    if not (root.parent.parent / "pyproject.toml").is_file():
+        raise FileNotFoundError(f"torchhand is installed, not run from a source checkout ({root}): give an "
+                                "output path (--out / --out-dir) or set TORCHHAND_CONFIG_DIR")
+    return root
 
 
 def config_path(relative: str) -> Path:

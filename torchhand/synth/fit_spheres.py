@@ -31,7 +31,7 @@ import argparse
 import numpy as np
 import torch
 
-from ..config import config_dir
+from ..config import source_config_dir
 from ..model.hand import HandModel, SphereTable
 from ..model.layout import ADJACENT_FINGERS, NUM_DOF
 from .mesh import LibHandMesh
@@ -240,7 +240,7 @@ def main(argv=None):
             "offset: sphere centre in its link's frame (mm, scale 1); radius: mm at scale 1.\n"
             "The LibHand 3D Hand Model by Marin Saric is licensed under CC BY 3.0 (torchhand/assets/libhand)."
         )
-        out = args.out or config_dir() / "hand" / "spheres.yaml"
+        out = args.out or source_config_dir() / "hand" / "spheres.yaml"
         fitted.to_yaml(out, header=header)
         print(f"wrote {out}")
 
