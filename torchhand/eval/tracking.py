@@ -26,7 +26,8 @@ def pose_from_joints(model: HandModel, joints: np.ndarray, init: torch.Tensor | 
     start = _palm_pose(joints, md)
     if init is not None:  # warm-start the fingers; the palm comes from a rigid fit of this frame
         start[6:] = init.double()[6:]
-    theta, _ = fit_pose(md, torch.as_tensor(joints), start, iters=40)
+    # a copy: datasets hand out their ground truth read-only, which torch cannot wrap without a warning
+    theta, _ = fit_pose(md, torch.tensor(joints, dtype=torch.float64), start, iters=40)
     return theta.float()
 
 
