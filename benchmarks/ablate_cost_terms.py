@@ -122,9 +122,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(a.threads)
     from tqdm import tqdm
 
-    from bench_tracker import _rendered_frame
-
     from torchhand import OptimConfig, Optimizer
+    from torchhand.bench import _rendered_frame
     from torchhand.cost import ObservationTensors
 
     probes = [pr for pr in PROBES if not a.only or any(w in pr[0] for w in a.only)]

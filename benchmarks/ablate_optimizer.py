@@ -35,9 +35,8 @@ def main(argv=None) -> int:
                    help="run the shipped variant and those whose name contains one of these words")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
-    from bench_tracker import _rendered_frame
-
     from torchhand import OptimConfig, Optimizer
+    from torchhand.bench import _rendered_frame
     from torchhand.cost import ObservationTensors
     from torchhand.optim import icp_pso
 

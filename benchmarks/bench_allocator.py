@@ -22,7 +22,6 @@ import sys
 from pathlib import Path
 
 _STAGES = ("preprocess", "detect", "init", "optimize", "total")
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_tracker's clip, tracking loop and timings
 
 
 def _paper_compiled():
@@ -35,9 +34,8 @@ def _paper_compiled():
 
 
 def _first_frame(depths, poses, cfg):
-    """(model, observation tensors, initial particles) of the clip's first frame, as bench_tracker's _opt_ms starts."""
-    import bench_tracker as bt
-
+    """(model, observation tensors, initial particles) of the clip's first frame, as torchhand.bench._opt_ms starts."""
+    import torchhand.bench as bt
     from torchhand.cost import ObservationTensors
 
     model, obs, init = bt._probe_frame(depths[0], poses[0].float(), cfg.optim.num_particles)
@@ -48,8 +46,7 @@ def _worker(clip_dir: str, frames: int) -> dict:
     import numpy as np
     import torch
 
-    import bench_tracker as bt
-
+    import torchhand.bench as bt
     from torchhand import Optimizer
     from torchhand.allocator import allocation, speed_up_allocation, tensor_cache_stats
 
@@ -92,8 +89,7 @@ def _timed_optimizer():
 
     import torch
 
-    import bench_tracker as bt
-
+    import torchhand.bench as bt
     from torchhand import Optimizer
 
     torch.set_num_threads(2)
@@ -206,7 +202,7 @@ def _paired_processes(blocks: int, calls: int = 3) -> str:
 
 def _rounds(rounds: int, frames: int) -> str:
     """Every variant a fresh process, ``rounds`` alternating rounds: the table of medians over rounds."""
-    import bench_tracker as bt
+    import torchhand.bench as bt
     from tqdm import tqdm
 
     variants = _variants()

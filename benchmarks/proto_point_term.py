@@ -205,8 +205,7 @@ def _median_us(f, n: int = 500) -> float:
 def main() -> int:
     from torch.utils.cpp_extension import load_inline
 
-    from bench_tracker import _rendered_frame
-
+    from torchhand.bench import _rendered_frame
     from torchhand.cost import nearest_sphere_t, point_residuals_t
 
     torch.set_num_threads(1)

@@ -162,7 +162,7 @@ def test_synth_sphere_renderer_puts_points_on_the_model(tmp_path):
 
 
 def test_bench_passes_its_options_through(capsys):
-    """`torchhand bench --opt` reaches benchmarks/bench_tracker.py's own parser (argparse's REMAINDER
+    """`torchhand bench --opt` reaches torchhand/bench.py's own parser (argparse's REMAINDER
     alone rejected a leading option): an unknown option is reported by the benchmark's usage line."""
     with pytest.raises(SystemExit) as e:
         main(["bench", "--no-such-option"])

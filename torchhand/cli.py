@@ -238,12 +238,8 @@ def torch_finite(t) -> bool:
 
 
 def cmd_bench(a) -> int:
-    root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root))
-    try:
-        from benchmarks.bench_tracker import main as bench_main
-    except ImportError as e:
-        raise SystemExit(f"the benchmarks live in the repository's benchmarks/ folder ({e})")
+    from .bench import main as bench_main
+
     return bench_main(a.rest) or 0
 
 
@@ -343,7 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--threads", type=int, default=None)
     t.set_defaults(func=cmd_track)
 
-    b = sub.add_parser("bench", help="the real-time benchmark (benchmarks/bench_tracker.py); args pass through")
+    b = sub.add_parser("bench", help="the real-time benchmark (torchhand/bench.py); args pass through")
     b.add_argument("rest", nargs=argparse.REMAINDER)
     b.set_defaults(func=cmd_bench)
     return p
