@@ -26,10 +26,16 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tracker.py
 
+# The wheel, built offline from this venv's setuptools (the dev extra), in dist/; build/ is removed first
+# because setuptools packs whatever an earlier build left there.
+wheel: $(STAMP)
+	rm -rf build
+	$(BIN)/python -m pip wheel --no-deps --no-build-isolation -w dist .
+
 # Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (~3% more frames per
 # second than glibc tuned with torchhand's tensor cache, ~13% more than plain glibc: README, Speed).
 # Debian/Ubuntu; root, or sudo.
 malloc:
 	$(if $(filter 0,$(shell id -u)),,sudo) apt-get install -y libtcmalloc-minimal4
 
-.PHONY: install demo test test-slow bench malloc
+.PHONY: install demo test test-slow bench wheel malloc
