@@ -32,8 +32,8 @@ import torch
 PAPER_MS = {"preprocess": 2.0, "detect": 2.0, "init": 1.0, "optimize": 35.0}
 _COMPILED_PASSES = 3  # passes of the clip behind the compiled per-stage medians
 # --smoke: every section of the program at toy size (a check that it runs, e.g. from an installed wheel;
-# its numbers measure nothing): generations per tracked frame, and the scaling grid's corners
-_SMOKE_GENERATIONS = 2
+# its numbers measure nothing): every optimizer call's size, and the scaling grid's corners
+_SMOKE_OPTIM = {"generations": 1, "icp_steps": 2}
 _SMOKE_GRID = [(8, 128), (8, 256), (32, 128), (32, 256)]
 
 
@@ -220,7 +220,7 @@ def main(argv=None) -> int:
     p.add_argument("--quick", action="store_true", help="short clip, short long-run, 2-generation scaling probes")
     p.add_argument("--smoke", action="store_true",
                    help="the smallest run, a check that the program works (with --no-compile: seconds, no compiler): "
-                        f"a 2-frame clip tracked with {_SMOKE_GENERATIONS} generations a frame, one variant, a 2x2 "
+                        "a 2-frame clip, every optimizer call 1 generation of 2 ICP steps, one variant, a 2x2 "
                         "scaling grid; its numbers measure nothing")
     p.add_argument("--frames", type=int, default=None, help="clip length (default 30, quick 6, smoke 2)")
     p.add_argument("--long", type=int, default=None, help="frames of the memory run (default 1000, quick 24, smoke 2)")
@@ -256,7 +256,7 @@ def main(argv=None) -> int:
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
     base = replace(base, optim=replace(base.optim, compile=False))  # the eager reference; compiled below
     if a.smoke:
-        base = replace(base, optim=replace(base.optim, generations=_SMOKE_GENERATIONS))
+        base = replace(base, optim=replace(base.optim, **_SMOKE_OPTIM))
     if a.first_frame_only:
         print(json.dumps(_first_frame(replace(base, optim=replace(base.optim, compile=True)), depths, poses)))
         return 0
@@ -324,7 +324,8 @@ def main(argv=None) -> int:
     # full 20 generations.  Quick mode: eager, 2 generations scaled to 20 (a smoke run of the table).
     model = HandModel(scale=1.1)
     cut = wrist_cut_plane(model, poses[0], base.wrist_cut_mm)
-    gens = 2 if short else 20
+    probe = dict(_SMOKE_OPTIM) if a.smoke else {"generations": 2 if a.quick else 20}
+    gens = probe["generations"]
     compiled = not (short or a.no_compile)
     out["scaling_mode"] = "compiled" if compiled else "eager"
     scaling, compile_s = {}, {}
@@ -332,7 +333,7 @@ def main(argv=None) -> int:
     for n, s in tqdm(grid, desc="scaling grid", disable=not a.progress):
         obs_s = ObservationTensors.from_observation(
             observe(depths[0], Camera.msra(), replace(base.observation, num_samples=s), torch.Generator().manual_seed(0), cut))
-        ms, cs = _opt_ms(model, OptimConfig(particles=n, generations=gens, compile=compiled), obs_s, poses[0],
+        ms, cs = _opt_ms(model, OptimConfig(particles=n, compile=compiled, **probe), obs_s, poses[0],
                          1 if short else 3)
         scaling[f"{n}x{s}"] = ms * 20 / gens
         compile_s[f"{n}x{s}"] = cs
@@ -353,7 +354,7 @@ def main(argv=None) -> int:
         for form in ("eager", "compiled"):
             if form == "compiled" and a.no_compile:
                 continue
-            ms, _ = _opt_ms(model, OptimConfig(method=m, generations=gens, compile=form == "compiled"), ot, poses[0],
+            ms, _ = _opt_ms(model, OptimConfig(method=m, compile=form == "compiled", **probe), ot, poses[0],
                             1 if short else 3)
             row[form] = ms * 20 / gens
         out["baselines_ms_per_frame"][m] = row
@@ -383,7 +384,7 @@ def _markdown(o: dict) -> str:
          f"{o['frames']}-frame synthetic subject-1 clip, {o['config']}; load average {o['loadavg_start'][0]:.1f} "
          f"at start, {o['loadavg_end'][0]:.1f} at end (shared machine); allocation: {o.get('allocator', 'glibc')}", ""]
     if o.get("smoke"):
-        L[-1:-1] = [f"SMOKE RUN ({_SMOKE_GENERATIONS} generations a frame, one variant, a 2x2 scaling grid): it checks "
+        L[-1:-1] = ["SMOKE RUN (1 generation of 2 ICP steps per optimizer call, one variant, a 2x2 scaling grid): it checks "
                     "that the benchmark runs and measures nothing"]
     L += [f"per-stage medians over the clip's frames (eager: one pass; compiled: {o.get('stage_passes', 1)} passes, "
           "the first frame left out)", ""]
