@@ -139,3 +139,18 @@ def test_installed_bench_smoke(installed):
     assert o["fps_eager"] > 0 and math.isfinite(o["error_eager_mm"])
     assert o["memory_fresh_process"]["rss_frames"] == 2 and o["memory_fresh_process"]["peak_rss_mb"] > 0
     assert set(o["baselines_ms_per_frame"]) == {"icp-pso", "icp", "pso"}
+
+
+def test_config_dirs_in_the_clone(monkeypatch, tmp_path):
+    """In a source checkout the package's configs are the files git tracks (``configs/`` links there) and
+    the writers' target; ``TORCHHAND_CONFIG_DIR`` replaces both, and a wrong one is named in the error."""
+    from torchhand.config import config_dir, source_config_dir
+
+    monkeypatch.delenv("TORCHHAND_CONFIG_DIR", raising=False)
+    assert config_dir().resolve() == source_config_dir().resolve() == CONFIGS.resolve()
+    assert (ROOT / "configs").resolve() == CONFIGS.resolve()
+    monkeypatch.setenv("TORCHHAND_CONFIG_DIR", str(tmp_path))
+    assert config_dir() == source_config_dir() == tmp_path
+    monkeypatch.setenv("TORCHHAND_CONFIG_DIR", str(tmp_path / "missing"))
+    with pytest.raises(FileNotFoundError, match="TORCHHAND_CONFIG_DIR"):
+        config_dir()
