@@ -18,6 +18,7 @@ from typing import NamedTuple
 import torch
 
 from ..cost import CostConfig, ObservationTensors, collision_pairs, nearest_sphere_t, residual_terms_t
+from ..forward_ad import load_decompositions
 from ..isa import AVX512
 from ..model.hand import FKConstants, HandModel, fk_channels
 from ..model.layout import NUM_DOF, TRANSLATION
@@ -419,6 +420,7 @@ class Optimizer:
     """
 
     def __init__(self, model: HandModel, config: OptimConfig | None = None, cost_config: CostConfig | None = None):
+        load_decompositions()  # before the first jvp, eager or traced
         self.model = model
         self.config = config or OptimConfig()
         cc = cost_config or CostConfig()

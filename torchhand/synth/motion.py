@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from ..forward_ad import load_decompositions
 from ..model.hand import HandModel
 from ..model.layout import NUM_DOF, finger_slice, FINGERS
 
@@ -36,6 +37,7 @@ def fit_pose(model: HandModel, joints: torch.Tensor, init: torch.Tensor, iters: 
     init (26,) float64; every step is clamped into the joint limits.  Returns (theta (26,), per-joint
     residual (21,) mm).
     """
+    load_decompositions()
     target = joints.reshape(-1).double()
     theta = model.clamp(init.double())
 
