@@ -69,6 +69,7 @@ from ..model.hand import HandModel
 from ..model.layout import NUM_DOF
 from ..optim.icp_pso import OptimResult
 from ..optim.pso import C1, C2, pso_move
+from ..torch_notices import load_compiler
 
 ABD_INDEX = (6, 10, 14, 18)  # mcp_abd of index, middle, ring, little (thumb excluded, as in FORTH)
 
@@ -305,6 +306,7 @@ class ForthObjective:
         self.groups = list(model.radii_unit.argsort(descending=True).chunk(4))
         self._disc, self._cast = discrepancy, cast_windows
         if self.config.compile:
+            load_compiler()
             self._disc = torch.compile(discrepancy, dynamic=True)
             self._cast = torch.compile(cast_windows, dynamic=True)
 

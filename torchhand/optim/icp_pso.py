@@ -18,7 +18,7 @@ from typing import NamedTuple
 import torch
 
 from ..cost import CostConfig, ObservationTensors, collision_pairs, nearest_sphere_t, residual_terms_t
-from ..forward_ad import load_decompositions
+from ..torch_notices import load_compiler, load_forward_ad
 from ..isa import AVX512
 from ..model.hand import FKConstants, HandModel, fk_channels
 from ..model.layout import NUM_DOF, TRANSLATION
@@ -185,6 +185,7 @@ def _fixed_point_keys() -> bool:
 def _compile(fn):
     """``torch.compile`` as every hot-path function here is compiled: one static graph, inductor options
     of ``_OPTIONS``; every call first makes room for recompiles in the calling thread."""
+    load_compiler()
     compiled = torch.compile(fn, dynamic=False, fullgraph=True, options=dict(_OPTIONS) or None)
 
     def call(*args):
@@ -420,7 +421,7 @@ class Optimizer:
     """
 
     def __init__(self, model: HandModel, config: OptimConfig | None = None, cost_config: CostConfig | None = None):
-        load_decompositions()  # before the first jvp, eager or traced
+        load_forward_ad()  # before the first jvp, eager or traced
         self.model = model
         self.config = config or OptimConfig()
         cc = cost_config or CostConfig()

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
-from ..forward_ad import load_decompositions
+from ..torch_notices import load_forward_ad
 from ..model.hand import HandModel
 from ..model.layout import NUM_DOF, finger_slice, FINGERS
 
@@ -37,7 +37,7 @@ def fit_pose(model: HandModel, joints: torch.Tensor, init: torch.Tensor, iters: 
     init (26,) float64; every step is clamped into the joint limits.  Returns (theta (26,), per-joint
     residual (21,) mm).
     """
-    load_decompositions()
+    load_forward_ad()
     target = joints.reshape(-1).double()
     theta = model.clamp(init.double())
 
