@@ -27,7 +27,9 @@ CONFIGS = ROOT / "torchhand" / "configs"
 _POSE = [10.0, -20.0, 400.0, 0.3, -0.2, 0.1] + [0.2, 0.05, 0.3, 0.2] * 5
 
 
-def _run(args, cwd, env, timeout=300):
+def _run(args, cwd, env, timeout=1800):
+    # the timeout only guards against a hang: on this 2-core machine shared by several jobs the eager demo
+    # (~15 s of CPU) has taken over 5 minutes of wall time
     done = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     assert done.returncode == 0, f"{args} exited {done.returncode}\nstdout:\n{done.stdout}\nstderr:\n{done.stderr}"
     return done
