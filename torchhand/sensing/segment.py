@@ -1,0 +1,333 @@
+"""Hand segmentation without a wristband and without a prior pose.
+
+A camera sees the hand joined to a forearm, the body behind it and objects around it, any of which may
+be nearer than the hand.  The hand is found in three steps, on a working image of at most ~320 px width
+(every ``k``-th pixel of the frame), with every threshold in millimetres from hand anatomy:
+
+1. **Depth-continuous regions.**  Between 4-neighbours whose depths differ by more than
+   ``edge_px`` working pixels' width (a surface steeper than ~83 degrees, or a gap), the farther pixel is
+   dropped; ``cv2.connectedComponentsWithStats`` (4-connected) then gives surfaces that touch in 3-D:
+   hand + arm, body, table, objects.
+2. **The arm's wrist cut, per region** (:func:`wrist_cut`).  The region's 3-D points near its tip (the
+   end away from where the arm enters: the image border, else the farther end) give the arm's axis by
+   PCA; the palm centre is the distance-transform maximum (mm) within ``palm_search_mm`` of the tip; the
+   wrist is where the width profile along the axis is narrowest between 0.5 and 2.5 palm radii past the
+   palm centre.  The cut is a plane across the axis ``cut_offset_mm`` past the narrowest slice, the same
+   form as the tracker's pose-based wrist plane.
+3. **Choosing the hand.**  A region's part before its cut is hand-shaped when its area, palm radius,
+   length and area / (pi R^2) (a disc or a box is ~1-1.3, a hand >= ~1.6, fist included) fall in a
+   hand's ranges; among hand-shaped parts, those attached to an arm (the cut removed forearm, or the
+   region reaches the image border) win over loose ones, then the nearest wins.  Fingers that a depth
+   step split from the palm (a finger pointing at the camera, a curled finger in front of the palm) are
+   added back when their region lies within the hand's box and depth range.
+
+Cost at 640 x 480 (measured by ``torchhand.eval.segmentation``): see docs/segmentation.md.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+
+
+@dataclass
+class SegmentConfig:
+    """Thresholds of the geometric segmentation; lengths in mm (scale 1 hand: palm ~80 mm wide, wrist to
+    middle fingertip ~190 mm; adult hands span roughly 0.85-1.2 of that).
+
+    work_width_px: the working image is every k-th pixel with k = ceil(width / work_width_px).
+    edge_px: a depth step larger than this many working pixels' width (at the pixel's depth) separates
+        two surfaces (tan 83 deg ~ 8: steeper surfaces than that are rare on a hand and its arm).
+    edge_min_mm: the smallest step that separates (sensor quantisation near the camera).
+    min_region_mm2: regions smaller than this (mm^2 of surface facing the camera) are noise.
+    max_candidates: regions examined, nearest first.
+    tip_region_mm: points within this 3-D distance of the tip give the arm axis (hand + distal forearm).
+    palm_search_mm: the palm centre lies within this distance of the tip along the axis.
+    hand_area_mm2, palm_radius_mm, hand_length_mm: a hand's ranges (projected area, inscribed radius,
+        extent along the axis) over poses and hand sizes.
+    min_roundness: the least area / (pi palm_radius^2) of a hand.
+    cut_offset_mm: the cut lies this far past the narrowest slice toward the arm (the tracker's
+        pose-based plane sits 15 mm past the wrist joint for the same reason: the wrist's skin extends
+        beyond the joint).
+    arm_min_mm2: a region whose cut removed at least this much forearm counts as attached to an arm.
+    facing_radius_mm: a palm radius above this (palm wider than ~50 mm: turned less than ~55 deg from the
+        camera) is preferred over thinner hand-shaped parts (a hand edge-on, a rim of clutter).
+    """
+
+    work_width_px: int = 320
+    edge_px: float = 8.0
+    edge_min_mm: float = 10.0
+    min_region_mm2: float = 1500.0
+    max_candidates: int = 6
+    tip_region_mm: float = 300.0
+    palm_search_mm: float = 150.0
+    hand_area_mm2: tuple[float, float] = (4000.0, 40000.0)
+    palm_radius_mm: tuple[float, float] = (10.0, 62.0)
+    hand_length_mm: tuple[float, float] = (50.0, 300.0)
+    min_roundness: float = 1.5
+    cut_offset_mm: float = 12.0
+    arm_min_mm2: float = 1500.0
+    facing_radius_mm: float = 24.0
+    slice_mm: float = 5.0
+
+
+@dataclass
+class HandRegion:
+    """The segmentation's result, in full-frame pixels.
+
+    mask: (H, W) bool hand pixels.  box: (u0, v0, u1, v1) exclusive bounding box.
+    palm_px: (u, v) of the palm centre; palm_mm: (3,) its point; palm_radius_mm: inscribed radius.
+    cut: (normal (3,), point (3,)) the wrist plane (normal toward the forearm) or None when the region
+    has no arm to cut.  armed: the hand is attached to an arm.
+    """
+
+    mask: np.ndarray
+    box: tuple[int, int, int, int]
+    palm_px: tuple[float, float]
+    palm_mm: np.ndarray
+    palm_radius_mm: float
+    cut: tuple | None
+    armed: bool
+
+
+def _work_image(d: np.ndarray, camera: Camera, cfg: SegmentConfig):
+    """Every k-th pixel of ``d`` (H, W) and the intrinsics of that grid (fx/k, cx/k: pixel (i, j) is
+    full-frame (k i, k j))."""
+    k = max(1, int(np.ceil(camera.width / cfg.work_width_px)))
+    return np.ascontiguousarray(d[::k, ::k]), k, (camera.fx / k, camera.fy / k, camera.cx / k, camera.cy / k)
+
+
+def depth_regions(dw: np.ndarray, f: float, cfg: SegmentConfig):
+    """Label depth-continuous surfaces of ``dw`` (h, w) mm, 0 missing; f: focal length of that grid (px).
+
+    Returns (n, labels (h, w) int32, stats) as ``cv2.connectedComponentsWithStats``; label 0 is missing
+    depth or a dropped step pixel."""
+    valid = dw > 0
+    keep = valid.copy()
+    for a, b in ((dw[1:], dw[:-1]), (dw[:, 1:], dw[:, :-1])):
+        both = (a > 0) & (b > 0)
+        near = np.minimum(a, b)
+        step = both & (np.abs(a - b) > np.maximum(cfg.edge_min_mm, cfg.edge_px * near / f))
+        far_a = step & (a > b)
+        far_b = step & (b > a)
+        if a.shape[0] != dw.shape[0]:  # vertical pairs: a = rows 1.., b = rows ..-1
+            keep[1:] &= ~far_a
+            keep[:-1] &= ~far_b
+        else:
+            keep[:, 1:] &= ~far_a
+            keep[:, :-1] &= ~far_b
+    return cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=4)
+
+
+def _points(us, vs, z, intr):
+    fx, fy, cx, cy = intr
+    return np.stack([(us - cx) * z / fx, (vs - cy) * z / fy, z], 1)
+
+
+def split_torso(mask: np.ndarray, dw: np.ndarray, f: float, radius_mm: float):
+    """Split a region into its core (the morphological opening by a disc of ``radius_mm``: a torso, a
+    head) and the rest (arms, hands).  The opening as two exact distance transforms (erosion: distance
+    to the outside >= r; dilation: distance to the eroded set <= r), in mm at each pixel's depth.
+
+    mask, dw: (h, w).  Returns core (h, w) bool."""
+    m8 = mask.astype(np.uint8)
+    mm = dw / f  # mm per working pixel at each pixel
+    inner = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * mm >= radius_mm
+    if not inner.any():
+        return inner
+    back = cv2.distanceTransform((~inner).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return mask & (back * mm <= radius_mm)
+
+
+def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_mask: np.ndarray | None = None,
+              scale: float = 1.0):
+    """The wrist plane of one region (a crop of the working image).
+
+    mask: (h, w) bool region; dw: (h, w) depth mm; intr: (fx, fy, cx, cy) of the crop's grid;
+    root_mask: (h, w) bool pixels where an arm would enter (the image border, the torso it joins), or
+    None.  Returns a dict: keep (h, w) bool (the hand side, connected to the palm), cut (normal, point)
+    or None, palm (u, v) crop px, palm_mm (3,), radius_mm, length_mm (extent of the kept part along
+    the axis), area_mm2 (kept), removed_mm2, border (the region has root pixels), near_mm / far_mm
+    (10th / 98th percentile depth of the kept part).
+    """
+    fx, fy, cx, cy = intr
+    vs, us = np.nonzero(mask)
+    z = dw[vs, us].astype(np.float64)
+    P = _points(us.astype(np.float64), vs.astype(np.float64), z, intr)
+    px_area = (z / fx) * (z / fy)  # mm^2 each pixel covers, facing the camera
+    on_root = root_mask[vs, us] if root_mask is not None else np.zeros(len(vs), bool)
+    border = bool(on_root.any())
+    # the tip: the point farthest from where the arm enters, else from the farther end of the main axis
+    if border:
+        root = P[on_root].mean(0)
+    else:
+        c = P.mean(0)
+        e = np.linalg.eigh(np.cov((P - c).T))[1][:, -1]
+        t = (P - c) @ e
+        lo, hi = t < np.percentile(t, 5), t > np.percentile(t, 95)
+        root = P[lo].mean(0) if P[lo, 2].mean() > P[hi, 2].mean() else P[hi].mean(0)
+    tip = P[np.argmax(((P - root) ** 2).sum(1))]
+    near = ((P - tip) ** 2).sum(1) <= (cfg.tip_region_mm * scale) ** 2
+    Q = P[near]
+    c = Q.mean(0)
+    axis = np.linalg.eigh(np.cov((Q - c).T))[1][:, -1]
+    if (root - tip) @ axis < 0:
+        axis = -axis
+    s0 = float(((Q - tip) @ axis).min())
+    s = (P - tip) @ axis - s0  # 0 at the tip, growing toward the arm
+    # palm centre: the distance-transform maximum (mm) within palm_search of the tip
+    dt = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    r_mm = dt[vs, us] * z / fx
+    i = int(np.argmax(np.where(s <= cfg.palm_search_mm * scale, r_mm, -1.0)))
+    radius, s_palm = float(r_mm[i]), float(s[i])
+    # width profile along the axis: slice area / slice length (mm), smoothed over three slices
+    ds = cfg.slice_mm
+    nb = int(max(s.max(), 0.0) // ds) + 1
+    bins = np.clip((s // ds).astype(np.int64), 0, nb - 1)
+    width = np.convolve(np.bincount(bins, weights=px_area, minlength=nb) / ds, np.ones(3) / 3, mode="same")
+    lo_b = int((s_palm + 0.5 * radius) // ds)
+    hi_b = int((s_palm + 2.5 * radius) // ds) + 1
+    cut = None
+    keep = mask.copy()
+    if hi_b < nb - 1 and lo_b < hi_b:  # the region continues past the wrist window: an arm to cut
+        j = lo_b + int(np.argmin(width[lo_b:hi_b]))
+        s_cut = (j + 0.5) * ds + cfg.cut_offset_mm * scale
+        keep[vs[s > s_cut], us[s > s_cut]] = False
+        cut = (axis.astype(np.float32), (tip + axis * (s_cut + s0)).astype(np.float32))
+        # the plane also passes through unrelated parts of the region: keep the palm's side only
+        _, lab = cv2.connectedComponents(keep.astype(np.uint8), connectivity=4)
+        keep = lab == lab[vs[i], us[i]]
+    kept = keep[vs, us]
+    return {"keep": keep, "cut": cut, "palm": (float(us[i]), float(vs[i])), "palm_mm": P[i], "radius_mm": radius,
+            "length_mm": float(np.ptp(s[kept])), "area_mm2": float(px_area[kept].sum()),
+            "removed_mm2": float(px_area[~kept].sum()), "border": border,
+            "near_mm": float(np.percentile(z[kept], 10)), "far_mm": float(np.percentile(z[kept], 98))}
+
+
+def hand_shaped(r: dict, cfg: SegmentConfig) -> bool:
+    """Whether a region's kept part has a hand's area, palm radius, length and roundness."""
+    a, R, L = r["area_mm2"], r["radius_mm"], r["length_mm"]
+    return (cfg.hand_area_mm2[0] <= a <= cfg.hand_area_mm2[1] and cfg.palm_radius_mm[0] <= R <= cfg.palm_radius_mm[1]
+            and cfg.hand_length_mm[0] <= L <= cfg.hand_length_mm[1] and a >= cfg.min_roundness * np.pi * R * R)
+
+
+def _candidates(dw, labels, stats, n, intr, cfg):
+    """(near_mm, box (x, y, w, h), part mask in the box, root mask in the box) of every region big enough,
+    regions wider than a palm split into their torso core and the parts around it (arms)."""
+    fx, fy = intr[0], intr[1]
+    H, W = dw.shape
+    out = []
+    for i in range(1, n):
+        if stats[i, cv2.CC_STAT_AREA] < 20:
+            continue
+        x, y, w, h = (int(stats[i, c]) for c in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH,
+                                                 cv2.CC_STAT_HEIGHT))
+        m = labels[y:y + h, x:x + w] == i
+        d = dw[y:y + h, x:x + w]
+        z = d[m]
+        zm = float(np.median(z))
+        if stats[i, cv2.CC_STAT_AREA] * zm * zm / (fx * fy) < cfg.min_region_mm2:
+            continue
+        border = np.zeros((h, w), bool)
+        border[:, 0] |= x == 0
+        border[:, -1] |= x + w == W
+        border[0, :] |= y == 0
+        border[-1, :] |= y + h == H
+        core = split_torso(m, d, fx, cfg.palm_radius_mm[1] + 3.0)
+        if not core.any():
+            out.append((float(np.percentile(z, 10)), (x, y), m, border))
+            continue
+        root = border | cv2.dilate(core.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        k, lab = cv2.connectedComponents((m & ~core).astype(np.uint8), connectivity=4)
+        for j in range(1, k):
+            part = lab == j
+            zp = d[part]
+            if zp.size * float(np.median(zp)) ** 2 / (fx * fy) < cfg.min_region_mm2:
+                continue
+            out.append((float(np.percentile(zp, 10)), (x, y), part, root))
+    out.sort(key=lambda c: c[0])
+    return out
+
+
+def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None) -> HandRegion | str:
+    """Find the hand in a depth frame ``d`` (H, W) float32 mm (0 = missing) with no prior pose.
+
+    Returns a HandRegion, or a string saying why there is no hand."""
+    cfg = cfg or SegmentConfig()
+    dw, k, intr = _work_image(d, camera, cfg)
+    fx, fy, cx, cy = intr
+    n, labels, stats, _ = depth_regions(dw, fx, cfg)
+    if n <= 1:
+        return "no depth in the frame"
+    cands = _candidates(dw, labels, stats, n, intr, cfg)
+    if not cands:
+        return "no surface large enough to be a hand"
+    best = None
+    for _, (x, y), part, root in cands[: cfg.max_candidates]:
+        h, w = part.shape
+        r = wrist_cut(part, dw[y:y + h, x:x + w], (fx, fy, cx - x, cy - y), cfg, root)
+        if not hand_shaped(r, cfg):
+            continue
+        armed = r["border"] or r["removed_mm2"] >= cfg.arm_min_mm2
+        # an arm-attached part first, then one with a palm seen from the front, then the nearest
+        key = (not armed, r["radius_mm"] < cfg.facing_radius_mm, r["near_mm"])
+        if best is None or key < best[0]:
+            best = (key, (x, y), r, armed)
+    if best is None:
+        return "no hand-shaped surface"
+    _, (x, y), r, armed = best
+    h, w = r["keep"].shape
+    keep = np.zeros(dw.shape, bool)
+    keep[y:y + h, x:x + w] = r["keep"]
+    # fingers a depth step split from the hand: regions inside the hand's box and depth range
+    ys, xs = np.nonzero(keep)
+    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+    sub = labels[y0:y1, x0:x1]
+    dsub = dw[y0:y1, x0:x1]
+    ids, counts = np.unique(sub[~keep[y0:y1, x0:x1]], return_counts=True)
+    for j, cnt in zip(ids, counts):
+        if j == 0 or cnt < 0.9 * stats[j, cv2.CC_STAT_AREA]:
+            continue
+        zj = float(np.median(dsub[sub == j]))
+        if r["near_mm"] - 150.0 <= zj <= r["far_mm"]:
+            keep[y0:y1, x0:x1] |= sub == j
+    cut = None
+    if r["cut"] is not None:
+        nrm, pt = r["cut"]
+        # the crop's points were in the crop's grid; the plane is the same in the camera frame
+        cut = (nrm, pt)
+        vs, us = np.nonzero(keep)
+        P = _points(us.astype(np.float64), vs.astype(np.float64), dw[vs, us].astype(np.float64), intr)
+        bad = (P - pt) @ nrm > 0
+        keep[vs[bad], us[bad]] = False
+    full = _full_mask(keep, d, k, cut, camera)
+    vs, us = np.nonzero(full)
+    if len(vs) == 0:
+        return "hand region vanished at full resolution"
+    box = (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
+    pu, pv = r["palm"]
+    return HandRegion(full, box, ((pu + x) * k, (pv + y) * k), r["palm_mm"], r["radius_mm"], cut, armed)
+
+
+def _full_mask(keep: np.ndarray, d: np.ndarray, k: int, cut, camera: Camera) -> np.ndarray:
+    """The working-grid mask at full resolution: each kept pixel's k x k block, restricted to pixels
+    with depth within the kept pixels' local range and on the hand's side of the cut."""
+    H, W = d.shape
+    if k == 1:
+        full = keep.copy()
+    else:
+        full = np.repeat(np.repeat(keep, k, 0), k, 1)[:H, :W]
+        # the block's other pixels belong to the hand only if their depth is close to the kept pixel's
+        ref = np.repeat(np.repeat(np.where(keep, d[::k, ::k], 0), k, 0), k, 1)[:H, :W]
+        full &= (d > 0) & (np.abs(d - ref) < 30.0)
+    if cut is not None:
+        nrm, pt = (np.asarray(x, np.float64) for x in cut)
+        vs, us = np.nonzero(full)
+        z = d[vs, us].astype(np.float64)
+        P = np.stack([(us - camera.cx) * z / camera.fx, (vs - camera.cy) * z / camera.fy, z], 1)
+        bad = (P - pt) @ nrm > 0
+        full[vs[bad], us[bad]] = False
+    return full
