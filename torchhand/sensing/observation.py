@@ -1,7 +1,10 @@
 """From a raw depth frame to the paper's observation (Sec. 2, "Input").
 
-Segmentation keeps the connected component nearest to the camera (the black wristband leaves a depth gap
-that cuts the forearm off), then a median filter and a morphological opening clean it.  The hand pixels
+Segmentation (``ObservationConfig.segmentation``): "geometric" (the default) finds the hand by shape and
+size in mm and cuts the forearm at the wrist from geometry alone (``segment.py``: no wristband, body,
+forearm and nearer objects in view); "gap" keeps the connected component nearest to the camera, as the
+paper, whose users wear a black wristband whose depth gap cuts the forearm off.  A median filter and a
+morphological opening then clean the mask.  The hand pixels
 are back-projected to a point cloud, 256 of them are sampled, and the silhouette's distance transform
 (pixels, converted to mm with the mean hand depth) serves the depth/silhouette term of the cost.
 
@@ -19,6 +22,7 @@ import torch
 
 from . import _kernels
 from .camera import Camera
+from .segment import SegmentConfig, segment_hand
 
 
 class DepthInputError(ValueError):
@@ -39,6 +43,11 @@ class ObservationConfig:
     margin_px: crop margin around the hand's bounding box for the distance map; sphere centres projecting
         beyond it get the distance to the crop plus the crop edge's value.
     num_samples: points sampled per frame (paper: 256).
+    segmentation: "geometric" (no wristband: ``segment.segment_hand``, settings in ``segment``) or "gap"
+        (the paper's nearest connected component within ``band_mm``, for wristband data such as MSRA-2014).
+        With a tracker's wrist plane (``observe(cut=...)``), "gap" drops the far side before segmenting;
+        "geometric" segments first and then drops the plane's far side from the hand, unless that would
+        remove more than ``max_cut_fraction`` of it (then the last pose, not the geometry, is wrong).
     backend: "opencv" (default) or "kornia" (the reference: median filter, opening and distance transform
         as torch ops; tests/test_sensing.py asserts both give the same observation).  OpenCV is the
         default because the whole frame takes 2.0 vs 11.1 ms with kornia (benchmarks/bench_cost.py):
@@ -54,6 +63,9 @@ class ObservationConfig:
     margin_px: int = 24
     num_samples: int = 256
     backend: str = "opencv"
+    segmentation: str = "geometric"
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    max_cut_fraction: float = 0.4
 
 
 @dataclass
@@ -160,6 +172,24 @@ def _nearest_component(d: np.ndarray, cfg: ObservationConfig) -> tuple[np.ndarra
     return comp, (int(c0) + x, int(r0) + y, int(c0) + x + w, int(r0) + y + h)
 
 
+def _geometric_component(d: np.ndarray, camera: Camera, cfg: ObservationConfig, cut):
+    """(mask (H, W) bool, box (u0, v0, u1, v1)) of ``segment_hand``, refined by the tracker's wrist plane
+    ``cut`` when it keeps most of the hand; (None, reason) when there is no hand."""
+    region = segment_hand(d, camera, cfg.segment)
+    if isinstance(region, str):
+        return None, region
+    comp = region.mask
+    if cut is not None:
+        refined = comp & (_apply_cut(np.where(comp, d, 0).astype(np.float32), camera, *cut) > 0)
+        n0 = int(comp.sum())
+        if refined.sum() >= (1.0 - cfg.max_cut_fraction) * n0 and refined.sum() >= cfg.min_area_px:
+            comp = refined
+    vs, us = np.nonzero(comp)
+    if len(vs) < cfg.min_area_px:
+        return None, f"only {len(vs)} hand pixels"
+    return comp, (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
+
+
 def _clean(depth: torch.Tensor, mask: torch.Tensor, cfg: ObservationConfig):
     """Median-filter the depth and open the mask, on the crop. depth, mask: (h, w)."""
     if cfg.backend == "opencv":
@@ -238,11 +268,18 @@ def observe(depth, camera: Camera | None = None, config: ObservationConfig | Non
     cfg = config or ObservationConfig()
     t0 = time.perf_counter()
     d = as_depth_array(depth, camera)
-    if cut is not None:
-        d = _apply_cut(d, camera, *cut)
-    comp, box = _nearest_component(d, cfg)
-    if comp is None:
-        return Observation.empty_frame(camera, box)
+    if cfg.segmentation == "gap":
+        if cut is not None:
+            d = _apply_cut(d, camera, *cut)
+        comp, box = _nearest_component(d, cfg)
+        if comp is None:
+            return Observation.empty_frame(camera, box)
+    elif cfg.segmentation == "geometric":
+        comp, box = _geometric_component(d, camera, cfg, cut)
+        if comp is None:
+            return Observation.empty_frame(camera, box)
+    else:
+        raise ValueError(f"ObservationConfig.segmentation must be 'geometric' or 'gap', got {cfg.segmentation!r}")
     m = cfg.margin_px
     u0, v0 = max(box[0] - m, 0), max(box[1] - m, 0)
     u1, v1 = min(box[2] + m, camera.width), min(box[3] + m, camera.height)

@@ -53,6 +53,9 @@ class SegmentConfig:
         pose-based plane sits 15 mm past the wrist joint for the same reason: the wrist's skin extends
         beyond the joint).
     arm_min_mm2: a region whose cut removed at least this much forearm counts as attached to an arm.
+    max_root_mm: the longest contact (3-D extent) through which an arm enters the image or joins a torso.
+    depth_window_mm: only hand-shaped parts within this depth behind the nearest hand-shaped part compete
+        (the body is 100-400 mm behind a raised hand; a wall or a body fringe farther still).
     facing_radius_mm: a palm radius above this (palm wider than ~50 mm: turned less than ~55 deg from the
         camera) is preferred over thinner hand-shaped parts (a hand edge-on, a rim of clutter).
     """
@@ -70,6 +73,8 @@ class SegmentConfig:
     min_roundness: float = 1.5
     cut_offset_mm: float = 12.0
     arm_min_mm2: float = 1500.0
+    max_root_mm: float = 200.0
+    depth_window_mm: float = 250.0
     facing_radius_mm: float = 24.0
     slice_mm: float = 5.0
 
@@ -127,15 +132,21 @@ def _points(us, vs, z, intr):
     return np.stack([(us - cx) * z / fx, (vs - cy) * z / fy, z], 1)
 
 
+def _distance_inside(mask: np.ndarray) -> np.ndarray:
+    """Exact Euclidean distance (px, float32) of each pixel of ``mask`` to the nearest pixel outside it,
+    the crop's own border counting as outside (OpenCV treats beyond the image as inside)."""
+    m8 = cv2.copyMakeBorder(mask.astype(np.uint8), 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    return cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+
+
 def split_torso(mask: np.ndarray, dw: np.ndarray, f: float, radius_mm: float):
     """Split a region into its core (the morphological opening by a disc of ``radius_mm``: a torso, a
     head) and the rest (arms, hands).  The opening as two exact distance transforms (erosion: distance
     to the outside >= r; dilation: distance to the eroded set <= r), in mm at each pixel's depth.
 
     mask, dw: (h, w).  Returns core (h, w) bool."""
-    m8 = mask.astype(np.uint8)
     mm = dw / f  # mm per working pixel at each pixel
-    inner = cv2.distanceTransform(m8, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * mm >= radius_mm
+    inner = _distance_inside(mask) * mm >= radius_mm
     if not inner.any():
         return inner
     back = cv2.distanceTransform((~inner).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
@@ -159,7 +170,9 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
     P = _points(us.astype(np.float64), vs.astype(np.float64), z, intr)
     px_area = (z / fx) * (z / fy)  # mm^2 each pixel covers, facing the camera
     on_root = root_mask[vs, us] if root_mask is not None else np.zeros(len(vs), bool)
-    border = bool(on_root.any())
+    # an arm enters across a short contact (its own width, or more when it crosses obliquely); a wall or
+    # a body around a hole touches the border or the torso core along a long one
+    border = bool(on_root.any()) and float(np.linalg.norm(np.ptp(P[on_root], 0))) <= cfg.max_root_mm * scale
     # the tip: the point farthest from where the arm enters, else from the farther end of the main axis
     if border:
         root = P[on_root].mean(0)
@@ -179,7 +192,7 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
     s0 = float(((Q - tip) @ axis).min())
     s = (P - tip) @ axis - s0  # 0 at the tip, growing toward the arm
     # palm centre: the distance-transform maximum (mm) within palm_search of the tip
-    dt = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    dt = _distance_inside(mask)
     r_mm = dt[vs, us] * z / fx
     i = int(np.argmax(np.where(s <= cfg.palm_search_mm * scale, r_mm, -1.0)))
     radius, s_palm = float(r_mm[i]), float(s[i])
@@ -192,7 +205,10 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
     hi_b = int((s_palm + 2.5 * radius) // ds) + 1
     cut = None
     keep = mask.copy()
-    if hi_b < nb - 1 and lo_b < hi_b:  # the region continues past the wrist window: an arm to cut
+    # an arm to cut: the region continues past the wrist window, and reaches where an arm enters or is
+    # longer than a hand (a hand alone, or cut off by a wristband's gap, stays whole)
+    armlike = border or float(np.ptp(s)) > cfg.hand_length_mm[1] * 0.75 * scale
+    if armlike and hi_b < nb - 1 and lo_b < hi_b:
         j = lo_b + int(np.argmin(width[lo_b:hi_b]))
         s_cut = (j + 0.5) * ds + cfg.cut_offset_mm * scale
         keep[vs[s > s_cut], us[s > s_cut]] = False
@@ -265,17 +281,22 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     cands = _candidates(dw, labels, stats, n, intr, cfg)
     if not cands:
         return "no surface large enough to be a hand"
-    best = None
+    best, first = None, None
     for _, (x, y), part, root in cands[: cfg.max_candidates]:
         h, w = part.shape
         r = wrist_cut(part, dw[y:y + h, x:x + w], (fx, fy, cx - x, cy - y), cfg, root)
         if not hand_shaped(r, cfg):
             continue
+        first = r["near_mm"] if first is None else first
+        if r["near_mm"] > first + cfg.depth_window_mm:
+            break
         armed = r["border"] or r["removed_mm2"] >= cfg.arm_min_mm2
         # an arm-attached part first, then one with a palm seen from the front, then the nearest
         key = (not armed, r["radius_mm"] < cfg.facing_radius_mm, r["near_mm"])
         if best is None or key < best[0]:
             best = (key, (x, y), r, armed)
+        if key[:2] == (False, False):  # candidates come nearest first: nothing later can win
+            break
     if best is None:
         return "no hand-shaped surface"
     _, (x, y), r, armed = best
@@ -314,20 +335,27 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
 
 def _full_mask(keep: np.ndarray, d: np.ndarray, k: int, cut, camera: Camera) -> np.ndarray:
     """The working-grid mask at full resolution: each kept pixel's k x k block, restricted to pixels
-    with depth within the kept pixels' local range and on the hand's side of the cut."""
+    with depth near the kept pixel's (the block may straddle the hand's edge) and on the hand's side of
+    the cut.  Works on the hand's box only."""
     H, W = d.shape
     if k == 1:
-        full = keep.copy()
-    else:
-        full = np.repeat(np.repeat(keep, k, 0), k, 1)[:H, :W]
-        # the block's other pixels belong to the hand only if their depth is close to the kept pixel's
-        ref = np.repeat(np.repeat(np.where(keep, d[::k, ::k], 0), k, 0), k, 1)[:H, :W]
-        full &= (d > 0) & (np.abs(d - ref) < 30.0)
+        return keep.copy()
+    ys, xs = np.nonzero(keep)
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    kb = keep[y0:y1, x0:x1]
+    Y0, X0, Y1, X1 = y0 * k, x0 * k, min(y1 * k, H), min(x1 * k, W)
+    blk = np.ones((k, k), np.uint8)
+    sel = np.kron(kb.astype(np.uint8), blk)[: Y1 - Y0, : X1 - X0].astype(bool)
+    ref = np.kron(np.where(kb, d[y0 * k:y1 * k:k, x0 * k:x1 * k:k], 0).astype(np.float32), blk)[: Y1 - Y0, : X1 - X0]
+    db = d[Y0:Y1, X0:X1]
+    sel &= (db > 0) & (np.abs(db - ref) < 30.0)
     if cut is not None:
         nrm, pt = (np.asarray(x, np.float64) for x in cut)
-        vs, us = np.nonzero(full)
-        z = d[vs, us].astype(np.float64)
-        P = np.stack([(us - camera.cx) * z / camera.fx, (vs - camera.cy) * z / camera.fy, z], 1)
+        vs, us = np.nonzero(sel)
+        z = db[vs, us].astype(np.float64)
+        P = np.stack([(us + X0 - camera.cx) * z / camera.fx, (vs + Y0 - camera.cy) * z / camera.fy, z], 1)
         bad = (P - pt) @ nrm > 0
-        full[vs[bad], us[bad]] = False
+        sel[vs[bad], us[bad]] = False
+    full = np.zeros((H, W), bool)
+    full[Y0:Y1, X0:X1] = sel
     return full
