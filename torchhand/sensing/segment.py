@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from .camera import Camera
 
@@ -56,6 +57,8 @@ class SegmentConfig:
     max_root_mm: the longest contact (3-D extent) through which an arm enters the image or joins a torso.
     depth_window_mm: only hand-shaped parts within this depth behind the nearest hand-shaped part compete
         (the body is 100-400 mm behind a raised hand; a wall or a body fringe farther still).
+    fringe_mm: pixels left beside a torso by its opening that lie within this depth of their nearest torso
+        pixel belong to the torso (an arm joining it leaves it in depth within a few cm).
     facing_radius_mm: a palm radius above this (palm wider than ~50 mm: turned less than ~55 deg from the
         camera) is preferred over thinner hand-shaped parts (a hand edge-on, a rim of clutter).
     """
@@ -67,7 +70,7 @@ class SegmentConfig:
     max_candidates: int = 6
     tip_region_mm: float = 300.0
     palm_search_mm: float = 150.0
-    hand_area_mm2: tuple[float, float] = (4000.0, 40000.0)
+    hand_area_mm2: tuple[float, float] = (3000.0, 40000.0)
     palm_radius_mm: tuple[float, float] = (10.0, 62.0)
     hand_length_mm: tuple[float, float] = (50.0, 300.0)
     min_roundness: float = 1.5
@@ -75,6 +78,7 @@ class SegmentConfig:
     arm_min_mm2: float = 1500.0
     max_root_mm: float = 200.0
     depth_window_mm: float = 250.0
+    fringe_mm: float = 40.0
     facing_radius_mm: float = 24.0
     slice_mm: float = 5.0
 
@@ -145,12 +149,14 @@ def split_torso(mask: np.ndarray, dw: np.ndarray, f: float, radius_mm: float):
     to the outside >= r; dilation: distance to the eroded set <= r), in mm at each pixel's depth.
 
     mask, dw: (h, w).  Returns core (h, w) bool."""
-    mm = dw / f  # mm per working pixel at each pixel
-    inner = _distance_inside(mask) * mm >= radius_mm
+    # one radius in pixels, from the region's median depth: a radius that varied with each pixel's depth
+    # would let the dilation reach past the erosion's discs into a nearer surface beside the torso
+    r_px = radius_mm * f / float(np.median(dw[mask]))
+    inner = _distance_inside(mask) >= r_px
     if not inner.any():
         return inner
     back = cv2.distanceTransform((~inner).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return mask & (back * mm <= radius_mm)
+    return mask & (back <= r_px)
 
 
 def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_mask: np.ndarray | None = None,
@@ -256,8 +262,14 @@ def _candidates(dw, labels, stats, n, intr, cfg):
         if not core.any():
             out.append((float(np.percentile(z, 10)), (x, y), m, border))
             continue
-        root = border | cv2.dilate(core.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
-        k, lab = cv2.connectedComponents((m & ~core).astype(np.uint8), connectivity=4)
+        # the opening leaves a rim of the torso (or wall) around everything that joins it, at the
+        # torso's own depth: pixels as deep as their nearest core pixel go back to the core
+        near_core = distance_transform_edt(~core, return_distances=False, return_indices=True)
+        zc = d[near_core[0], near_core[1]]
+        rest = m & ~core & (np.abs(d - zc) >= cfg.fringe_mm)
+        core_all = m & ~rest
+        root = border | cv2.dilate(core_all.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        k, lab = cv2.connectedComponents(rest.astype(np.uint8), connectivity=4)
         for j in range(1, k):
             part = lab == j
             zp = d[part]
@@ -290,7 +302,9 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
         first = r["near_mm"] if first is None else first
         if r["near_mm"] > first + cfg.depth_window_mm:
             break
-        armed = r["border"] or r["removed_mm2"] >= cfg.arm_min_mm2
+        # attached to an arm: the cut removed a forearm (touching the border alone is not enough: a box
+        # or the desk's edge may too)
+        armed = r["removed_mm2"] >= cfg.arm_min_mm2
         # an arm-attached part first, then one with a palm seen from the front, then the nearest
         key = (not armed, r["radius_mm"] < cfg.facing_radius_mm, r["near_mm"])
         if best is None or key < best[0]:
