@@ -12,8 +12,8 @@ be nearer than the hand.  The hand is found in three steps, on a working image o
    end away from where the arm enters: the image border, else the farther end) give the arm's axis by
    PCA; the palm centre is the distance-transform maximum (mm) within ``palm_search_mm`` of the tip; the
    wrist is where the width profile along the axis is narrowest between 0.5 and 2.5 palm radii past the
-   palm centre.  The cut is a plane across the axis ``cut_offset_mm`` past the narrowest slice, the same
-   form as the tracker's pose-based wrist plane.
+   palm centre.  The cut is a plane across the axis at the narrowest slice, the same form as the
+   tracker's pose-based wrist plane.
 3. **Choosing the hand.**  A region's part before its cut is hand-shaped when its area, palm radius,
    length and area / (pi R^2) (a disc or a box is ~1-1.3, a hand >= ~1.6, fist included) fall in a
    hand's ranges; among hand-shaped parts, those attached to an arm (the cut removed forearm, or the
@@ -50,9 +50,8 @@ class SegmentConfig:
     hand_area_mm2, palm_radius_mm, hand_length_mm: a hand's ranges (projected area, inscribed radius,
         extent along the axis) over poses and hand sizes.
     min_roundness: the least area / (pi palm_radius^2) of a hand.
-    cut_offset_mm: the cut lies this far past the narrowest slice toward the arm (the tracker's
-        pose-based plane sits 15 mm past the wrist joint for the same reason: the wrist's skin extends
-        beyond the joint).
+    cut_offset_mm: the cut lies this far past the narrowest slice toward the arm (0: at the narrowest
+        slice, the wrist).
     arm_min_mm2: a region whose cut removed at least this much forearm counts as attached to an arm.
     max_root_mm: the longest contact (3-D extent) through which an arm enters the image or joins a torso.
     depth_window_mm: only hand-shaped parts within this depth behind the nearest hand-shaped part compete
@@ -74,7 +73,7 @@ class SegmentConfig:
     palm_radius_mm: tuple[float, float] = (10.0, 62.0)
     hand_length_mm: tuple[float, float] = (50.0, 300.0)
     min_roundness: float = 1.5
-    cut_offset_mm: float = 12.0
+    cut_offset_mm: float = 0.0
     arm_min_mm2: float = 1500.0
     max_root_mm: float = 200.0
     depth_window_mm: float = 250.0
@@ -129,6 +128,11 @@ def depth_regions(dw: np.ndarray, f: float, cfg: SegmentConfig):
             keep[:, 1:] &= ~far_a
             keep[:, :-1] &= ~far_b
     return cv2.connectedComponentsWithStats(keep.astype(np.uint8), connectivity=4)
+
+
+def _pct(z: np.ndarray, q: float) -> float:
+    """Percentile of ``z`` from at most ~4k evenly strided samples (regions hold up to the whole image)."""
+    return float(np.percentile(z[:: max(1, z.size // 4096)], q))
 
 
 def _points(us, vs, z, intr):
@@ -186,7 +190,7 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
         c = P.mean(0)
         e = np.linalg.eigh(np.cov((P - c).T))[1][:, -1]
         t = (P - c) @ e
-        lo, hi = t < np.percentile(t, 5), t > np.percentile(t, 95)
+        lo, hi = t < _pct(t, 5), t > _pct(t, 95)
         root = P[lo].mean(0) if P[lo, 2].mean() > P[hi, 2].mean() else P[hi].mean(0)
     tip = P[np.argmax(((P - root) ** 2).sum(1))]
     near = ((P - tip) ** 2).sum(1) <= (cfg.tip_region_mm * scale) ** 2
@@ -226,7 +230,7 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
     return {"keep": keep, "cut": cut, "palm": (float(us[i]), float(vs[i])), "palm_mm": P[i], "radius_mm": radius,
             "length_mm": float(np.ptp(s[kept])), "area_mm2": float(px_area[kept].sum()),
             "removed_mm2": float(px_area[~kept].sum()), "border": border,
-            "near_mm": float(np.percentile(z[kept], 10)), "far_mm": float(np.percentile(z[kept], 98))}
+            "near_mm": _pct(z[kept], 10), "far_mm": _pct(z[kept], 98)}
 
 
 def hand_shaped(r: dict, cfg: SegmentConfig) -> bool:
@@ -250,7 +254,7 @@ def _candidates(dw, labels, stats, n, intr, cfg):
         m = labels[y:y + h, x:x + w] == i
         d = dw[y:y + h, x:x + w]
         z = d[m]
-        zm = float(np.median(z))
+        zm = _pct(z, 50)
         if stats[i, cv2.CC_STAT_AREA] * zm * zm / (fx * fy) < cfg.min_region_mm2:
             continue
         border = np.zeros((h, w), bool)
@@ -260,12 +264,13 @@ def _candidates(dw, labels, stats, n, intr, cfg):
         border[-1, :] |= y + h == H
         core = split_torso(m, d, fx, cfg.palm_radius_mm[1] + 3.0)
         if not core.any():
-            out.append((float(np.percentile(z, 10)), (x, y), m, border))
+            out.append((_pct(z, 10), (x, y), m, border))
             continue
         # the opening leaves a rim of the torso (or wall) around everything that joins it, at the
         # torso's own depth: pixels as deep as their nearest core pixel go back to the core
-        near_core = distance_transform_edt(~core, return_distances=False, return_indices=True)
-        zc = d[near_core[0], near_core[1]]
+        # nearest core pixel on every second pixel of the crop (the rim is >= 40 mm wide, ~15 px)
+        iv, iu = distance_transform_edt(~core[::2, ::2], return_distances=False, return_indices=True)
+        zc = d[::2, ::2][iv, iu].repeat(2, 0).repeat(2, 1)[: d.shape[0], : d.shape[1]]
         rest = m & ~core & (np.abs(d - zc) >= cfg.fringe_mm)
         core_all = m & ~rest
         root = border | cv2.dilate(core_all.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
@@ -275,7 +280,7 @@ def _candidates(dw, labels, stats, n, intr, cfg):
             zp = d[part]
             if zp.size * float(np.median(zp)) ** 2 / (fx * fy) < cfg.min_region_mm2:
                 continue
-            out.append((float(np.percentile(zp, 10)), (x, y), part, root))
+            out.append((_pct(zp, 10), (x, y), part, root))
     out.sort(key=lambda c: c[0])
     return out
 
@@ -348,21 +353,26 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
 
 
 def _full_mask(keep: np.ndarray, d: np.ndarray, k: int, cut, camera: Camera) -> np.ndarray:
-    """The working-grid mask at full resolution: each kept pixel's k x k block, restricted to pixels
-    with depth near the kept pixel's (the block may straddle the hand's edge) and on the hand's side of
-    the cut.  Works on the hand's box only."""
+    """The working-grid mask at full resolution, on the hand's box: every pixel within one working pixel
+    of a kept one whose depth lies within 30 mm of the kept neighbours' depth range (a hand's own depth
+    steps between neighbouring pixels are smaller; the body and objects beside it are farther off), and
+    on the hand's side of the cut."""
     H, W = d.shape
-    if k == 1:
-        return keep.copy()
     ys, xs = np.nonzero(keep)
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-    kb = keep[y0:y1, x0:x1]
-    Y0, X0, Y1, X1 = y0 * k, x0 * k, min(y1 * k, H), min(x1 * k, W)
-    blk = np.ones((k, k), np.uint8)
-    sel = np.kron(kb.astype(np.uint8), blk)[: Y1 - Y0, : X1 - X0].astype(bool)
-    ref = np.kron(np.where(kb, d[y0 * k:y1 * k:k, x0 * k:x1 * k:k], 0).astype(np.float32), blk)[: Y1 - Y0, : X1 - X0]
+    y0, y1 = max(ys.min() - 1, 0), min(ys.max() + 2, keep.shape[0])
+    x0, x1 = max(xs.min() - 1, 0), min(xs.max() + 2, keep.shape[1])
+    kb = keep[y0:y1, x0:x1].astype(np.uint8)
+    zb = d[::k, ::k][y0:y1, x0:x1]
+    ones = np.ones((3, 3), np.uint8)
+    hi = cv2.dilate(np.where(kb > 0, zb, 0).astype(np.float32), ones)
+    lo = cv2.erode(np.where(kb > 0, zb, np.inf).astype(np.float32), ones)
+    Y0, X0 = y0 * k, x0 * k
+    Y1, X1 = min(y1 * k, H), min(x1 * k, W)
+    size = (x1 - x0) * k, (y1 - y0) * k
+    hi = cv2.resize(hi, size, interpolation=cv2.INTER_NEAREST)[: Y1 - Y0, : X1 - X0]
+    lo = cv2.resize(lo, size, interpolation=cv2.INTER_NEAREST)[: Y1 - Y0, : X1 - X0]
     db = d[Y0:Y1, X0:X1]
-    sel &= (db > 0) & (np.abs(db - ref) < 30.0)
+    sel = (db > 0) & (db <= hi + 30.0) & (db >= lo - 30.0)
     if cut is not None:
         nrm, pt = (np.asarray(x, np.float64) for x in cut)
         vs, us = np.nonzero(sel)
