@@ -25,14 +25,17 @@ from ..sensing.camera import Camera
 from ..sensing.observation import ObservationConfig, observe
 
 PRIMESENSE = Camera(575.8, 575.8, 319.5, 239.5, 640, 480)
+OBJECT = 4  # label of the near object
 
 
 @dataclass
 class Scene:
-    """One frame: depth (H, W) float32 mm with noise, hand (H, W) bool truth, camera, and its conditions."""
+    """One frame: depth (H, W) float32 mm with noise, hand (H, W) bool truth, labels (H, W) uint8 (the
+    renderer's: 1 hand, 2 forearm, 3 body; 4 the near object), camera, and its conditions."""
 
     depth: np.ndarray
     hand: np.ndarray
+    labels: np.ndarray
     camera: Camera
     distance_mm: float
     near_object: str  # "none", "ball" or "box"
@@ -92,7 +95,7 @@ def camera_scenes(n: int, seed: int = 0, object_fraction: float = 0.5, mesh=None
         cfg = SceneConfig(wristband=False, forearm_length=600.0, background=True,
                           background_depth=dist + rng.uniform(100.0, 400.0), noise=NoiseConfig(enabled=False))
         f = render_scene(torch.as_tensor(theta, dtype=torch.float32), scale, camera=cam, config=cfg, mesh=mesh)
-        depth, hand = f.clean.copy(), f.labels == HAND
+        depth, hand, labels = f.clean.copy(), f.labels == HAND, f.labels.copy()
         kind = "none"
         if rng.random() < object_fraction and hand.any():
             kind = "ball" if rng.random() < 0.5 else "box"
@@ -108,9 +111,10 @@ def camera_scenes(n: int, seed: int = 0, object_fraction: float = 0.5, mesh=None
             od = _object_depth(cam, kind, centre, size)
             front = (od > 0) & ((depth == 0) | (od < depth))
             depth[front] = od[front]
+            labels[front] = OBJECT
             hand &= ~front
         noisy = apply_noise(depth, NoiseConfig(), np.random.default_rng([seed, i]))
-        yield Scene(noisy, hand & (noisy > 0), cam, dist, kind, cam_name)
+        yield Scene(noisy, hand & (noisy > 0), labels, cam, dist, kind, cam_name)
 
 
 def precision_recall(mask: np.ndarray, truth: np.ndarray) -> tuple[int, int, int]:
