@@ -13,6 +13,7 @@ finger_init: true
 init_from_last: true
 init_fraction: 0.25
 observation:
+  segmentation: gap   # MSRA-style wristband renders: the paper's nearest component (torchhand track: --segmentation)
   num_samples: 256
 optim:
   method: icp-pso

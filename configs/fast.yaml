@@ -5,6 +5,7 @@ camera: msra
 finger_init: true
 init_fraction: 0.25
 observation:
+  segmentation: gap   # MSRA-style wristband renders: the paper's nearest component (torchhand track: --segmentation)
   num_samples: 256
   backend: opencv   # the default; same operations as kornia, 2.0 vs 11.1 ms per 320x240 frame
 optim:

@@ -191,7 +191,10 @@ def cmd_track(a) -> int:
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
     from dataclasses import replace
 
-    cfg = replace(_tracker_config(a), scale=a.scale)
+    cfg = _tracker_config(a)
+    # the presets hold the paper's wristband segmentation for MSRA-style data; a depth sequence from a
+    # camera is segmented as --segmentation says
+    cfg = replace(cfg, scale=a.scale, observation=replace(cfg.observation, segmentation=a.segmentation))
     tracker = Tracker(cfg)
     out = open(a.out, "w") if a.out != "-" else sys.stdout
     writer, odir = None, None
@@ -339,6 +342,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
     t.add_argument("--config", default=None)
+    t.add_argument("--segmentation", choices=["geometric", "gap"], default="geometric",
+                   help="geometric (default): the hand found by shape and size, the forearm cut at the wrist, "
+                        "no wristband needed; gap: the paper's nearest connected component (wristband data)")
     _add_bool(t, "compile", None, _COMPILE_HELP)
     t.add_argument("--threads", type=int, default=None)
     t.set_defaults(func=cmd_track)

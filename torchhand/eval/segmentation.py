@@ -2,7 +2,7 @@
 
 Scenes (:func:`camera_scenes`): the skinned LibHand mesh in subject-1 motion poses (MSRA-2014), each
 turned by a random rotation about the camera axis and a tilt of up to ~35 deg, at 300-700 mm, with no
-wristband, a long arm (a 600 mm tube, so that it usually leaves the image), the body as a plane
+wristband, a long arm (a 1 m tube, which leaves the image or runs into the body), the body as a plane
 100-400 mm behind the hand, sensor noise, hand scales 0.9-1.15, on a 640x480 SR305 or PrimeSense
 camera; half of the frames also hold an object nearer than the hand (a ball or a box face 30-150 mm in
 front of the hand's nearest point, beside the hand or partly over it).  The truth is the renderer's hand
@@ -92,7 +92,7 @@ def camera_scenes(n: int, seed: int = 0, object_fraction: float = 0.5, mesh=None
         scale = rng.uniform(0.9, 1.15)
         cam_name = "sr305" if rng.random() < 0.5 else "primesense"
         cam = Camera.sr305() if cam_name == "sr305" else PRIMESENSE
-        cfg = SceneConfig(wristband=False, forearm_length=600.0, background=True,
+        cfg = SceneConfig(wristband=False, forearm_length=1000.0, background=True,
                           background_depth=dist + rng.uniform(100.0, 400.0), noise=NoiseConfig(enabled=False))
         f = render_scene(torch.as_tensor(theta, dtype=torch.float32), scale, camera=cam, config=cfg, mesh=mesh)
         depth, hand, labels = f.clean.copy(), f.labels == HAND, f.labels.copy()

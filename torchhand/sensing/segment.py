@@ -50,6 +50,8 @@ class SegmentConfig:
     hand_area_mm2, palm_radius_mm, hand_length_mm: a hand's ranges (projected area, inscribed radius,
         extent along the axis) over poses and hand sizes.
     min_roundness: the least area / (pi palm_radius^2) of a hand.
+    max_solidity: the most area / convex-hull area of a hand: fingers, the thumb and the wrist's neck
+        leave concavities (an open hand ~0.7, a fist with its wrist ~0.9), a ball or a box face has none.
     cut_offset_mm: the cut lies this far past the narrowest slice toward the arm (0: at the narrowest
         slice, the wrist).
     arm_min_mm2: a region whose cut removed at least this much forearm counts as attached to an arm.
@@ -69,10 +71,11 @@ class SegmentConfig:
     max_candidates: int = 6
     tip_region_mm: float = 300.0
     palm_search_mm: float = 150.0
-    hand_area_mm2: tuple[float, float] = (3000.0, 40000.0)
-    palm_radius_mm: tuple[float, float] = (10.0, 62.0)
+    hand_area_mm2: tuple[float, float] = (1500.0, 40000.0)
+    palm_radius_mm: tuple[float, float] = (8.0, 62.0)
     hand_length_mm: tuple[float, float] = (50.0, 300.0)
     min_roundness: float = 1.5
+    max_solidity: float = 0.95
     cut_offset_mm: float = 0.0
     arm_min_mm2: float = 1500.0
     max_root_mm: float = 200.0
@@ -233,11 +236,21 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
             "near_mm": _pct(z[kept], 10), "far_mm": _pct(z[kept], 98)}
 
 
+def solidity(mask: np.ndarray) -> float:
+    """Area / convex-hull area of the largest outer contour of ``mask`` (h, w) bool."""
+    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not cs:
+        return 1.0
+    c = max(cs, key=cv2.contourArea)
+    return float(cv2.contourArea(c) / max(cv2.contourArea(cv2.convexHull(c)), 1e-9))
+
+
 def hand_shaped(r: dict, cfg: SegmentConfig) -> bool:
-    """Whether a region's kept part has a hand's area, palm radius, length and roundness."""
+    """Whether a region's kept part has a hand's area, palm radius, length, roundness and solidity."""
     a, R, L = r["area_mm2"], r["radius_mm"], r["length_mm"]
     return (cfg.hand_area_mm2[0] <= a <= cfg.hand_area_mm2[1] and cfg.palm_radius_mm[0] <= R <= cfg.palm_radius_mm[1]
-            and cfg.hand_length_mm[0] <= L <= cfg.hand_length_mm[1] and a >= cfg.min_roundness * np.pi * R * R)
+            and cfg.hand_length_mm[0] <= L <= cfg.hand_length_mm[1] and a >= cfg.min_roundness * np.pi * R * R
+            and solidity(r["keep"]) <= cfg.max_solidity)
 
 
 def _candidates(dw, labels, stats, n, intr, cfg):
