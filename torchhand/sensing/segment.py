@@ -156,12 +156,13 @@ def split_torso(mask: np.ndarray, dw: np.ndarray, f: float, radius_mm: float):
     to the outside >= r; dilation: distance to the eroded set <= r), in mm at each pixel's depth.
 
     mask, dw: (h, w).  Returns core (h, w) bool."""
-    # one radius in pixels, from the region's median depth: a radius that varied with each pixel's depth
-    # would let the dilation reach past the erosion's discs into a nearer surface beside the torso
-    r_px = radius_mm * f / float(np.median(dw[mask]))
-    inner = _distance_inside(mask) >= r_px
+    # erosion per pixel in mm (each pixel's own scale); the dilation with the radius in pixels at the
+    # eroded set's (the torso's) median depth: a disc never crosses the region's outline, so it cannot
+    # reach into a nearer surface beside the torso (a hand), whose pixels are smaller in mm
+    inner = (_distance_inside(mask) * (dw / f) >= radius_mm) & mask
     if not inner.any():
         return inner
+    r_px = radius_mm * f / float(np.median(dw[inner]))
     back = cv2.distanceTransform((~inner).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return mask & (back <= r_px)
 
