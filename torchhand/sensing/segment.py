@@ -54,6 +54,9 @@ class SegmentConfig:
         leave concavities (an open hand ~0.7, a fist with its wrist ~0.9), a ball or a box face has none.
     cut_offset_mm: the cut lies this far past the narrowest slice toward the arm (0: at the narrowest
         slice, the wrist).
+    slice_mm: width-profile bin along the arm's axis.
+    wrist_tolerance: the wrist is the first slice within this fraction of the narrowest width past the
+        palm (the forearm widens by ~20-30 % over its length: ~1 % per 5 mm slice near the wrist).
     arm_min_mm2: a region whose cut removed at least this much forearm counts as attached to an arm.
     max_root_mm: the longest contact (3-D extent) through which an arm enters the image or joins a torso.
     depth_window_mm: only hand-shaped parts within this depth behind the nearest hand-shaped part compete
@@ -83,6 +86,7 @@ class SegmentConfig:
     fringe_mm: float = 40.0
     facing_radius_mm: float = 24.0
     slice_mm: float = 5.0
+    wrist_tolerance: float = 0.08
 
 
 @dataclass
@@ -223,7 +227,11 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
     # longer than a hand (a hand alone, or cut off by a wristband's gap, stays whole)
     armlike = border or float(np.ptp(s)) > cfg.hand_length_mm[1] * 0.75 * scale
     if armlike and hi_b < nb - 1 and lo_b < hi_b:
-        j = lo_b + int(np.argmin(width[lo_b:hi_b]))
+        # the first slice as narrow as the window's narrowest (within wrist_tolerance): the width falls
+        # from the palm to the wrist and then stays nearly flat along the forearm, where noise alone
+        # would place the strict minimum
+        win = width[lo_b:hi_b]
+        j = lo_b + int(np.flatnonzero(win <= win.min() * (1.0 + cfg.wrist_tolerance))[0])
         s_cut = (j + 0.5) * ds + cfg.cut_offset_mm * scale
         keep[vs[s > s_cut], us[s > s_cut]] = False
         cut = (axis.astype(np.float32), (tip + axis * (s_cut + s0)).astype(np.float32))
