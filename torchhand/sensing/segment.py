@@ -63,6 +63,8 @@ class SegmentConfig:
         (the body is 100-400 mm behind a raised hand; a wall or a body fringe farther still).
     fringe_mm: pixels left beside a torso by its opening that lie within this depth of their nearest torso
         pixel belong to the torso (an arm joining it leaves it in depth within a few cm).
+    arm_margin_mm: an arm-attached part wins over a nearer loose one (an object in front of the hand)
+        when at most this much behind it.
     facing_radius_mm: a palm radius above this (palm wider than ~50 mm: turned less than ~55 deg from the
         camera) is preferred over thinner hand-shaped parts (a hand edge-on, a rim of clutter).
     """
@@ -85,6 +87,7 @@ class SegmentConfig:
     depth_window_mm: float = 250.0
     fringe_mm: float = 40.0
     facing_radius_mm: float = 24.0
+    arm_margin_mm: float = 150.0
     slice_mm: float = 5.0
     wrist_tolerance: float = 0.08
 
@@ -320,7 +323,7 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     cands = _candidates(dw, labels, stats, n, intr, cfg)
     if not cands:
         return "no surface large enough to be a hand"
-    best, first = None, None
+    found, first = [], None  # hand-shaped parts: (r, (x, y), armed), nearest first
     for _, (x, y), part, root in cands[: cfg.max_candidates]:
         h, w = part.shape
         r = wrist_cut(part, dw[y:y + h, x:x + w], (fx, fy, cx - x, cy - y), cfg, root)
@@ -331,15 +334,24 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
             break
         # attached to an arm: the cut removed a forearm (touching the border alone is not enough: a box
         # or the desk's edge may too)
-        armed = r["removed_mm2"] >= cfg.arm_min_mm2
-        # an arm-attached part first, then one with a palm seen from the front, then the nearest
-        key = (not armed, r["radius_mm"] < cfg.facing_radius_mm, r["near_mm"])
-        if best is None or key < best[0]:
-            best = (key, (x, y), r, armed)
-        if key[:2] == (False, False):  # candidates come nearest first: nothing later can win
-            break
-    if best is None:
+        found.append([r, (x, y), r["removed_mm2"] >= cfg.arm_min_mm2])
+    if not found:
         return "no hand-shaped surface"
+    # a hand in front of its own forearm hides the wrist: a part touching a farther armed part in the
+    # image (across a depth step) is attached to that arm
+    for a in found:
+        if a[2]:
+            continue
+        grown = cv2.dilate(_place(a[0]["keep"], a[1], dw.shape).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        a[2] = any(b[2] and b[0]["near_mm"] > a[0]["near_mm"] and (grown & _place(b[0]["keep"], b[1], dw.shape)).any()
+                   for b in found)
+    # the nearest part, unless an armed one lies within arm_margin_mm behind it (a nearer object beside
+    # a hand); among those, a palm seen from the front first
+    near0 = found[0][0]["near_mm"]
+    armed = [f for f in found if f[2] and f[0]["near_mm"] <= near0 + cfg.arm_margin_mm]
+    pool = armed or [found[0]]
+    r, (x, y), is_armed = min(pool, key=lambda f: (f[0]["radius_mm"] < cfg.facing_radius_mm, f[0]["near_mm"]))
+    best = (None, (x, y), r, is_armed)
     _, (x, y), r, armed = best
     h, w = r["keep"].shape
     keep = np.zeros(dw.shape, bool)
@@ -372,6 +384,14 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     box = (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
     pu, pv = r["palm"]
     return HandRegion(full, box, ((pu + x) * k, (pv + y) * k), r["palm_mm"], r["radius_mm"], cut, armed)
+
+
+def _place(m: np.ndarray, xy, shape) -> np.ndarray:
+    """A crop's mask ``m`` at offset ``xy`` = (x, y) in a zero image of ``shape``."""
+    out = np.zeros(shape, bool)
+    x, y = xy
+    out[y:y + m.shape[0], x:x + m.shape[1]] = m
+    return out
 
 
 def _full_mask(keep: np.ndarray, d: np.ndarray, k: int, cut, camera: Camera) -> np.ndarray:
