@@ -13,7 +13,7 @@ filters and the distance transform cost the same whatever the image size.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import kornia
@@ -38,7 +38,8 @@ class ObservationConfig:
     near_quantile_px: the nearest depth is the depth of this many-th nearest pixel, which ignores a few
         flying pixels in front of the hand.
     min_area_px: components smaller than this are noise (at 320x240 a hand covers thousands of pixels).
-    median_kernel, open_kernel: median filter and morphological opening sizes (paper: "median filter and
+    median_kernel, open_kernel: median filter and morphological opening sizes (the opening in gap mode
+        only, see observe; paper: "median filter and
         morphological opening", sizes not given).
     margin_px: crop margin around the hand's bounding box for the distance map; sphere centres projecting
         beyond it get the distance to the crop plus the crop edge's value.
@@ -285,7 +286,10 @@ def observe(depth, camera: Camera | None = None, config: ObservationConfig | Non
     u1, v1 = min(box[2] + m, camera.width), min(box[3] + m, camera.height)
     crop_d = torch.from_numpy(np.ascontiguousarray(d[v0:v1, u0:u1] * comp[v0:v1, u0:u1]))
     crop_m = torch.from_numpy(np.ascontiguousarray(comp[v0:v1, u0:u1]))
-    crop_d, crop_m = _clean(crop_d, crop_m, cfg)
+    # the geometric mask is already clean (isolated pixels and thin bridges fail its depth-step and
+    # depth-range tests); an opening on it only erodes the hand's rim (1 % of its pixels on the
+    # camera-like scenes, precision unchanged), so only the gap mode's mask is opened, as in the paper
+    crop_d, crop_m = _clean(crop_d, crop_m, cfg if cfg.segmentation == "gap" else replace(cfg, open_kernel=1))
     # the hand's pixels and their points in one compiled pass (bitwise the torch ops it replaced:
     # mask & depth > 0, nonzero, gather, Camera.backproject; ~0.15 ms of small torch calls)
     crop_m, crop_d, points, z = _kernels.hand_pixels(

@@ -12,8 +12,8 @@ be nearer than the hand.  The hand is found in three steps, on a working image o
    end away from where the arm enters: the image border, else the farther end) give the arm's axis by
    PCA; the palm centre is the distance-transform maximum (mm) within ``palm_search_mm`` of the tip; the
    wrist is where the width profile along the axis is narrowest between 0.5 and 2.5 palm radii past the
-   palm centre.  The cut is a plane across the axis at the narrowest slice, the same form as the
-   tracker's pose-based wrist plane.
+   palm centre.  The cut is a plane across the axis ``cut_offset_mm`` past that slice, the same form as
+   the tracker's pose-based wrist plane.
 3. **Choosing the hand.**  A region's part before its cut is hand-shaped when its area, palm radius,
    length and area / (pi R^2) (a disc or a box is ~1-1.3, a hand >= ~1.6, fist included) fall in a
    hand's ranges; among hand-shaped parts, those attached to an arm (the cut removed forearm, or the
@@ -52,8 +52,10 @@ class SegmentConfig:
     min_roundness: the least area / (pi palm_radius^2) of a hand.
     max_solidity: the most area / convex-hull area of a hand: fingers, the thumb and the wrist's neck
         leave concavities (an open hand ~0.7, a fist with its wrist ~0.9), a ball or a box face has none.
-    cut_offset_mm: the cut lies this far past the narrowest slice toward the arm (0: at the narrowest
-        slice, the wrist).
+    cut_offset_mm: the cut lies this far past the narrowest slice toward the arm: the hand's skin runs on
+        past the wrist's narrowest point (the tracker's pose-based plane sits 15 mm past the wrist joint
+        for the same reason).  On the 240 camera-like scenes 0 / 10 mm gave precision 0.962 / 0.958 and
+        recall 0.86 / 0.91 (segmentation alone).
     slice_mm: width-profile bin along the arm's axis.
     wrist_tolerance: the wrist is the first slice within this fraction of the narrowest width past the
         palm (the forearm widens by ~20-30 % over its length: ~1 % per 5 mm slice near the wrist).
@@ -81,7 +83,7 @@ class SegmentConfig:
     hand_length_mm: tuple[float, float] = (50.0, 300.0)
     min_roundness: float = 1.5
     max_solidity: float = 0.95
-    cut_offset_mm: float = 0.0
+    cut_offset_mm: float = 10.0
     arm_min_mm2: float = 1500.0
     max_root_mm: float = 200.0
     depth_window_mm: float = 250.0
