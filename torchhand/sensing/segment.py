@@ -15,8 +15,8 @@ be nearer than the hand.  The hand is found in three steps, on a working image o
    palm centre.  The cut is a plane across the axis ``cut_offset_mm`` past that slice, the same form as
    the tracker's pose-based wrist plane.
 3. **Choosing the hand.**  A region's part before its cut is hand-shaped when its area, palm radius,
-   length and area / (pi R^2) (a disc or a box is ~1-1.3, a hand >= ~1.6, fist included) fall in a
-   hand's ranges; among hand-shaped parts, those attached to an arm (the cut removed forearm, or the
+   length, area / (pi R^2) (>= 1.2: a fist with its wrist ~1.3, an open hand >= 2) and solidity (a ball
+   or a box face ~1, a hand <= 0.9) fall in a hand's ranges; among hand-shaped parts, those attached to an arm (the cut removed forearm, or the
    region reaches the image border) win over loose ones, then the nearest wins.  Fingers that a depth
    step split from the palm (a finger pointing at the camera, a curled finger in front of the palm) are
    added back when their region lies within the hand's box and depth range.
@@ -81,7 +81,7 @@ class SegmentConfig:
     hand_area_mm2: tuple[float, float] = (1500.0, 40000.0)
     palm_radius_mm: tuple[float, float] = (8.0, 62.0)
     hand_length_mm: tuple[float, float] = (50.0, 300.0)
-    min_roundness: float = 1.5
+    min_roundness: float = 1.2
     max_solidity: float = 0.95
     cut_offset_mm: float = 10.0
     arm_min_mm2: float = 1500.0
@@ -358,18 +358,32 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     h, w = r["keep"].shape
     keep = np.zeros(dw.shape, bool)
     keep[y:y + h, x:x + w] = r["keep"]
-    # fingers a depth step split from the hand: regions inside the hand's box and depth range
-    ys, xs = np.nonzero(keep)
-    x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
-    sub = labels[y0:y1, x0:x1]
-    dsub = dw[y0:y1, x0:x1]
-    ids, counts = np.unique(sub[~keep[y0:y1, x0:x1]], return_counts=True)
-    for j, cnt in zip(ids, counts):
-        if j == 0 or cnt < 0.9 * stats[j, cv2.CC_STAT_AREA]:
-            continue
-        zj = float(np.median(dsub[sub == j]))
-        if r["near_mm"] - 150.0 <= zj <= r["far_mm"]:
-            keep[y0:y1, x0:x1] |= sub == j
+    # parts of the hand a depth step split from it (a finger pointing at the camera, fingers curled in
+    # front of the palm, the palm's other half): regions inside the hand's box, or touching the hand,
+    # in its depth range, not larger than it and not solid like a ball or a box
+    area = r["area_mm2"]
+    for _ in range(2):  # a piece may touch the hand only through another piece
+        ys, xs = np.nonzero(keep)
+        x0, x1, y0, y1 = max(xs.min() - 2, 0), xs.max() + 3, max(ys.min() - 2, 0), ys.max() + 3
+        sub, dsub, ksub = labels[y0:y1, x0:x1], dw[y0:y1, x0:x1], keep[y0:y1, x0:x1]
+        touching = set(np.unique(sub[(cv2.dilate(ksub.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0) & ~ksub]))
+        ids, counts = np.unique(sub[~ksub], return_counts=True)
+        added = False
+        for j, cnt in zip(ids, counts):
+            if j == 0 or (cnt < 0.9 * stats[j, cv2.CC_STAT_AREA] and j not in touching):
+                continue
+            mj = labels == j
+            zj = dw[mj]
+            zmed = float(np.median(zj))
+            aj = float(((zj / fx) * (zj / fy)).sum())
+            if not (r["near_mm"] - 100.0 <= zmed <= r["far_mm"] + 30.0) or aj > 1.5 * area:
+                continue
+            if aj > cfg.min_region_mm2 and solidity(mj) > cfg.max_solidity:
+                continue
+            keep |= mj
+            added = True
+        if not added:
+            break
     cut = None
     if r["cut"] is not None:
         nrm, pt = r["cut"]
