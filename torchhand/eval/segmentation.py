@@ -166,16 +166,38 @@ def markdown(summary: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def timing(scenes, repeats: int = 3) -> dict:
+    """Median ``observe`` time (ms) per frame in "geometric" and "gap" mode, the two alternating frame by
+    frame so that both see the same load; and the geometric segmentation step alone."""
+    geo, gap = ObservationConfig(), ObservationConfig(segmentation="gap")
+    out = {"geometric": [], "gap": [], "geometric_segment": []}
+    for s in scenes:
+        for _ in range(repeats):
+            for name, cfg in (("geometric", geo), ("gap", gap)):
+                t0 = time.perf_counter()
+                obs = observe(s.depth, s.camera, cfg)
+                out[name].append((time.perf_counter() - t0) * 1e3)
+                if name == "geometric":
+                    out["geometric_segment"].append(obs.timings_ms.get("segment", float("nan")))
+    return {k: float(np.median(v)) for k, v in out.items()}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m torchhand.eval.segmentation", description=__doc__.split("\n")[0])
     p.add_argument("--frames", type=int, default=240)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--segmentation", choices=["geometric", "gap"], default="geometric")
     p.add_argument("--json", default=None)
+    p.add_argument("--timing", action="store_true", help="also time observe in both modes, alternating")
     a = p.parse_args(argv)
-    rows = evaluate(camera_scenes(a.frames, a.seed), ObservationConfig(segmentation=a.segmentation))
+    scenes = list(camera_scenes(a.frames, a.seed))
+    rows = evaluate(scenes, ObservationConfig(segmentation=a.segmentation))
     summary = summarize(rows)
     print(markdown(summary))
+    if a.timing:
+        t = timing(scenes)
+        print(f"observe, median ms per frame: geometric {t['geometric']:.2f} (its segmentation step "
+              f"{t['geometric_segment']:.2f}), gap {t['gap']:.2f}")
     if a.json:
         import json
         from pathlib import Path
