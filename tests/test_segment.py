@@ -121,3 +121,20 @@ def test_gap_mode_reproduces_the_papers_segmentation():
         h = hashlib.sha256(o.mask.numpy().tobytes() + o.sampled.numpy().tobytes() + o.dist_mm.numpy().tobytes()
                            + o.depth.numpy().tobytes()).hexdigest()[:16]
         assert (int(o.mask.sum()), h) == (count, digest)
+
+
+def test_the_trackers_wrist_plane_refines_but_cannot_erase_the_hand():
+    """observe(cut=...) in geometric mode drops the plane's far side from the hand, unless that would
+    remove more than ObservationConfig.max_cut_fraction (0.4) of it: a lost pose must not erase it."""
+    raw = cv2.imread(str(DATA / "sr305" / "20210326-231615_100.png"), cv2.IMREAD_UNCHANGED)
+    depth = raw.astype(np.float32) * np.float32(SR305_UNIT_MM)
+    cam = Camera.sr305()
+    base = observe(depth, cam).mask
+    pts = observe(depth, cam).points  # (P, 3) the hand's points
+    y80 = float(torch.quantile(pts[:, 1], 0.85))
+    below = (np.array([0.0, 1.0, 0.0], np.float32), np.array([0.0, y80, 0.0], np.float32))
+    refined = observe(depth, cam, cut=below).mask
+    assert (refined & ~base).sum() == 0
+    assert 0.05 < 1 - refined.sum() / base.sum() < 0.3  # the lowest ~15 % of the hand's points went
+    everything = (np.array([0.0, 0.0, 1.0], np.float32), np.array([0.0, 0.0, 100.0], np.float32))
+    assert torch.equal(observe(depth, cam, cut=everything).mask, base)
