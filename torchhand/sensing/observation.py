@@ -3,9 +3,8 @@
 Segmentation (``ObservationConfig.segmentation``): "geometric" (the default) finds the hand by shape and
 size in mm and cuts the forearm at the wrist from geometry alone (``segment.py``: no wristband, body,
 forearm and nearer objects in view); "gap" keeps the connected component nearest to the camera, as the
-paper, whose users wear a black wristband whose depth gap cuts the forearm off.  A median filter and a
-morphological opening then clean the mask.  The hand pixels
-are back-projected to a point cloud, 256 of them are sampled, and the silhouette's distance transform
+paper, whose users wear a black wristband whose depth gap cuts the forearm off.  A median filter and (in
+gap mode) a morphological opening then clean the mask.  The hand pixels are back-projected to a point cloud, 256 of them are sampled, and the silhouette's distance transform
 (pixels, converted to mm with the mean hand depth) serves the depth/silhouette term of the cost.
 
 Everything after the connected-component step works on the hand's bounding box plus a margin, so the
@@ -38,9 +37,8 @@ class ObservationConfig:
     near_quantile_px: the nearest depth is the depth of this many-th nearest pixel, which ignores a few
         flying pixels in front of the hand.
     min_area_px: components smaller than this are noise (at 320x240 a hand covers thousands of pixels).
-    median_kernel, open_kernel: median filter and morphological opening sizes (the opening in gap mode
-        only, see observe; paper: "median filter and
-        morphological opening", sizes not given).
+    median_kernel, open_kernel: median filter and morphological opening sizes (paper: "median filter and
+        morphological opening", sizes not given; the opening applies in gap mode only, see observe).
     margin_px: crop margin around the hand's bounding box for the distance map; sphere centres projecting
         beyond it get the distance to the crop plus the crop edge's value.
     num_samples: points sampled per frame (paper: 256).
