@@ -4,8 +4,9 @@ Segmentation (``ObservationConfig.segmentation``): "geometric" (the default) fin
 size in mm and cuts the forearm at the wrist from geometry alone (``segment.py``: no wristband, body,
 forearm and nearer objects in view); "gap" keeps the connected component nearest to the camera, as the
 paper, whose users wear a black wristband whose depth gap cuts the forearm off.  A median filter and (in
-gap mode) a morphological opening then clean the mask.  The hand pixels are back-projected to a point cloud, 256 of them are sampled, and the silhouette's distance transform
-(pixels, converted to mm with the mean hand depth) serves the depth/silhouette term of the cost.
+gap mode) a morphological opening then clean the mask.  The hand pixels are back-projected to a point
+cloud, 256 of them are sampled, and the silhouette's distance transform (pixels, converted to mm with
+the mean hand depth) serves the depth/silhouette term of the cost.
 
 Everything after the connected-component step works on the hand's bounding box plus a margin, so the
 filters and the distance transform cost the same whatever the image size.
