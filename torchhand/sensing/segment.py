@@ -182,7 +182,8 @@ def wrist_cut(mask: np.ndarray, dw: np.ndarray, intr, cfg: SegmentConfig, root_m
 
     mask: (h, w) bool region; dw: (h, w) depth mm; intr: (fx, fy, cx, cy) of the crop's grid;
     root_mask: (h, w) bool pixels where an arm would enter (the image border, the torso it joins), or
-    None.  Returns a dict: keep (h, w) bool (the hand side, connected to the palm), cut (normal, point)
+    None.  scale: multiplies the lengths of ``cfg`` for a hand of known global scale (segment_hand, with
+    no hand model, uses 1: the ranges already span adult hands).  Returns a dict: keep (h, w) bool (the hand side, connected to the palm), cut (normal, point)
     or None, palm (u, v) crop px, palm_mm (3,), radius_mm, length_mm (extent of the kept part along
     the axis), area_mm2 (kept), removed_mm2, border (the region has root pixels), near_mm / far_mm
     (10th / 98th percentile depth of the kept part).
