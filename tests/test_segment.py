@@ -30,10 +30,10 @@ def scenes():
 
 
 def test_the_hand_beats_a_nearer_object(scenes):
-    """Pooled over three frames each with a ball or box 30-150 mm nearer than the hand: measured
-    precision 0.99-1.0 and recall 0.87-0.97 per frame (pooled 0.996 / 0.90 over the 240-frame
-    set's method); the bounds leave ~0.04 for platform differences, and a wrong blob (the object) gives
-    precision ~0."""
+    """Pooled over three frames each with a ball or box 30-150 mm nearer than the hand.  Measured:
+    precision 1.000 / 0.999 / 1.000 and recall 0.91 / 0.95 / 0.96 (pooled 1.000 / 0.935; over the
+    240-frame set 0.956 / 0.928).  The bounds sit at the task's targets with ~0.04 of margin on these
+    frames; choosing the object instead of the hand gives precision ~0."""
     tp = pred = true = 0
     for depth, hand, labels, cam, kind in scenes:
         assert kind in ("ball", "box") and (labels == 4).any()
@@ -53,8 +53,8 @@ def test_the_forearm_is_cut_at_the_wrist(scenes):
     assert forearm.sum() > 0.5 * hand.sum()  # a long arm in view
     geo = observe(depth, cam).mask.numpy()
     gap = observe(depth, cam, ObservationConfig(segmentation="gap")).mask.numpy()
-    assert (geo & forearm).sum() <= 0.05 * geo.sum()
-    assert (geo & hand).sum() >= 0.8 * hand.sum()  # measured 0.87
+    assert (geo & forearm).sum() <= 0.05 * geo.sum()  # measured 0.0001
+    assert (geo & hand).sum() >= 0.85 * hand.sum()  # measured 0.91
     assert (gap & forearm).sum() >= 0.1 * hand.sum()  # measured 0.22
 
 
