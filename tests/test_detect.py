@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from torchhand.baselines.sphere_render import render_spheres
-from torchhand.detect import (FingerConfig, InitConfig, StraightFingerKinematics, detect_fingers,
+from torchhand.detect import (FingerConfig, InitConfig, StraightFingerKinematics, block_size, detect_fingers,
                               init_from_fingers, init_hypotheses, reference_finger)
 from torchhand.detect.fingers import (_CSR, _densest_sector_fraction, _downsample, _geodesic, _graph,
                                       _grow_segment, _growth_reach)
@@ -134,7 +134,7 @@ def test_reference_finger_defaults_follow_the_model():
 def _mask_graphs(frames, cfg):
     """(mask-metric graph, flat pixel ids, mm^2 per node) of each observation's downsampled hand."""
     for obs, _ in frames:
-        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
+        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, block_size(obs, cfg))
         g, _, flat = _graph(grid, False, cfg.depth_jump_mm)
         z = grid.points.reshape(-1, 3)[flat, 2]
         yield g, flat, (z / grid.camera.fx) * (z / grid.camera.fy)
@@ -194,7 +194,7 @@ def test_compiled_geodesic_is_scipys_dijkstra_bitwise(open_frames, cfg):
 
     checked = 0
     for obs, _ in open_frames[:6]:
-        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, cfg.downsample)
+        grid = _downsample(obs.depth.numpy(), obs.camera, obs.crop, block_size(obs, cfg))
         for surface in (False, True):
             g, ids, flat = _graph(grid, surface, cfg.depth_jump_mm)
             ref = _graph(grid, surface, cfg.depth_jump_mm, compiled=False)  # the array form
@@ -366,7 +366,7 @@ def test_compiled_palm_split_is_the_array_form_it_replaced(open_frames, cfg):
     for obs, _ in open_frames[:10]:
         det = detect_fingers(obs, cfg)
         depth = obs.depth.numpy()
-        grid = _downsample(depth, obs.camera, obs.crop, cfg.downsample)
+        grid = _downsample(depth, obs.camera, obs.crop, block_size(obs, cfg))
         label = np.zeros(grid.mask.shape, np.int8)  # segments from the fingers' own pixels
         for i, f in enumerate(det):
             label[(f.pixels[:, 1] - grid.full_origin[1]) // grid.k, (f.pixels[:, 0] - grid.full_origin[0]) // grid.k] = i + 1

@@ -171,16 +171,47 @@ def cmd_eval_table2(a) -> int:
     return 0
 
 
+def cmd_eval_acquisition(a) -> int:
+    from dataclasses import replace
+
+    from .eval.acquisition import AcquisitionConfig, markdown_table, run_acquisition
+
+    _threads(a.threads)
+    cfg = _tracker_config(a)
+    if a.finger_px is not None or a.downsample is not None:
+        fingers = cfg.fingers
+        if a.finger_px is not None:
+            fingers = replace(fingers, finger_px=a.finger_px)
+        cfg = replace(cfg, fingers=replace(fingers, downsample=a.downsample))
+    acq = AcquisitionConfig(per_class=a.per_class, steps=a.steps, scale=a.scale, noise=a.noise, seed=a.seed)
+
+    def progress(i, n, rec):
+        e = rec["errors_mm"][-1]
+        print(f"[{i + 1}/{n}] {rec['class']:<11} {rec['distance_mm']:4.0f} mm k={rec['block_size']} fingers "
+              f"{rec['correct']}/{rec['detections']} (extended {rec['extended_found']}/{rec['extended']}) "
+              f"error {e:6.1f} mm after {len(rec['errors_mm'])} step(s), {rec['seconds']:.2f} s", file=sys.stderr)
+
+    r = run_acquisition(cfg, acq, progress=progress)
+    table = markdown_table(r)
+    print(table)
+    if a.json:
+        Path(a.json).write_text(json.dumps({**r, "markdown": table}, indent=1))
+    return 0
+
+
 def cmd_track(a) -> int:
     import cv2
     import numpy as np
     from tqdm import tqdm
 
     from .data.depth_io import read_depth_sequence
+    from .eval.fit_quality import fit_quality
     from .sensing.camera import Camera
     from .tracker import Tracker
     from .viz.plots import overlay
 
+    if a.reset_every is not None and a.reset_every < 1:
+        raise ValueError(f"--reset-every must be >= 1 (frames), got {a.reset_every}")
     _threads(a.threads)
     seq = read_depth_sequence(a.input, depth_unit_mm=a.depth_unit)
     if len(seq) == 0:
@@ -206,11 +237,17 @@ def cmd_track(a) -> int:
     statuses = {}
     for i in bar:
         depth = seq[i]
+        if a.reset_every is not None and i % a.reset_every == 0:
+            tracker.reset(None)  # forget the pose: this frame starts from finger detection alone
         t0 = time.perf_counter()
         r = tracker.step(depth, cam)
         times.append(time.perf_counter() - t0)
         statuses[r.status] = statuses.get(r.status, 0) + 1
-        out.write(json.dumps(r.to_json(i)) + "\n")
+        line = r.to_json(i)
+        line.update(fit_quality(tracker.model, r.pose, r.observation))
+        line["fingers"] = [{"kind": f.kind, "confidence": round(float(f.confidence), 3),
+                            "tip": [round(float(x), 2) for x in f.tip]} for f in r.fingers]
+        out.write(json.dumps(line) + "\n")
         bar.set_postfix(fps=f"{1 / np.median(times):.1f}", status=r.status)
         if writer is not None or odir is not None:
             c, _ = tracker.model(r.pose[None]) if torch_finite(r.pose) else (None, None)
@@ -331,6 +368,22 @@ def build_parser() -> argparse.ArgumentParser:
     t2.add_argument("--threads", type=int, default=None)
     t2.set_defaults(func=cmd_eval_table2)
 
+    ac = es.add_parser("acquisition", help="acquisition from scratch and finger detection by pose class on "
+                                          "640x480 renders (SR305 camera, wristband gap)")
+    ac.add_argument("--per-class", type=int, default=40, help="frames per pose class (5 classes)")
+    ac.add_argument("--steps", type=int, default=3, help="tracker steps on the same frame from no pose")
+    ac.add_argument("--scale", type=float, default=1.0)
+    _add_bool(ac, "noise", True, "sensor noise model")
+    ac.add_argument("--seed", type=int, default=0)
+    ac.add_argument("--finger-px", type=float, default=None,
+                    help="finger detection's working resolution: the reference finger's width in pixels")
+    ac.add_argument("--downsample", type=int, default=None, help="a fixed block size for finger detection instead")
+    ac.add_argument("--json", default=None)
+    ac.add_argument("--config", default=None)
+    _add_bool(ac, "compile", None, _COMPILE_HELP)
+    ac.add_argument("--threads", type=int, default=None)
+    ac.set_defaults(func=cmd_eval_acquisition)
+
     t = sub.add_parser("track", help="track a depth sequence")
     t.add_argument("input", help="MSRA subject folder, folder of 16-bit PNGs, or .npy/.npz stack")
     t.add_argument("--camera", default="msra", help="msra, sr305 or fx,fy,cx,cy")
@@ -338,6 +391,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--scale", type=float, default=1.0)
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
+    t.add_argument("--reset-every", type=int, default=None, metavar="N",
+                   help="forget the pose every N frames (1: every frame alone, from finger detection)")
     t.add_argument("--config", default=None)
     _add_bool(t, "compile", None, _COMPILE_HELP)
     t.add_argument("--threads", type=int, default=None)

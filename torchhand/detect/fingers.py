@@ -1,6 +1,12 @@
 """Finger detection on the hand's depth map (Qian et al. 2014, Sec. 4), with OpenCV, numpy and scipy.
 
-Two detectors run on the hand region downsampled to 160x120 (from 320x240):
+Two detectors run on the hand region at a working resolution picked from the hand's size in pixels
+(``block_size``): the depth is block-averaged so that the reference finger is ~5 pixels wide, as at the
+paper's 160x120 (its camera at half resolution, f = 120.7 px, sees a 14.6 mm finger at 350 mm as 5.0
+px).  320x240 frames of a hand at 300-450 mm are halved, as in the paper; a 640x480 SR305 frame is
+divided by 4 at 350 mm and by 2 at 650 mm.  The thresholds still counted in pixels (the 5x5 local-minimum
+window of the Z detector, the 3x3 guard round XY segments, the half-filled-block rule) then cover the
+same millimetres at every distance and camera:
 
 * XY fingers (roughly parallel to the image plane).  The first extremal point is the maximum of the
   mask's distance transform (the palm centre: the pixel deepest inside the silhouette, which unlike the
@@ -65,8 +71,13 @@ class FingerConfig:
 
     Reference, resolution, metric:
         finger_length_mm, finger_width_mm: the model's index finger (MCP->tip, 2 x mean sphere radius).
-        downsample: integer block size; 2 turns 320x240 into the paper's 160x120.  A low-resolution pixel
-            holds depth if at least half of its block does (keeps the silhouette where it was).
+        finger_px: the working resolution: the integer block size k closest to making the reference
+            finger this many pixels wide at the hand's mean depth, k = round(W f / (z finger_px)), k >= 1
+            (``block_size``).  5.0 is the paper's 160x120 at 350 mm, and keeps k = 2 (the paper's halving)
+            for 320x240 frames of a hand at 300-450 mm, where every threshold here was measured; rounding
+            leaves the finger 0.8-1.25x this width (k >= 2).  A low-resolution pixel holds depth if at
+            least half of its block does (keeps the silhouette where it was).
+        downsample: a fixed block size instead (None: from ``finger_px``).
         geodesic: "mask" (the paper: shortest paths over the binary mask, edges in mm at the pixels'
             depth) or "surface" (3-D edge lengths, edges cut at depth jumps > ``depth_jump_mm``).
             "surface" separates a thumb lying over the palm (open hands: thumb recall 0.97 against
@@ -139,7 +150,8 @@ class FingerConfig:
 
     finger_length_mm: float = _INDEX_LENGTH_MM
     finger_width_mm: float = _INDEX_WIDTH_MM
-    downsample: int = 2
+    finger_px: float = 5.0
+    downsample: int | None = None
     geodesic: str = "mask"
     depth_jump_mm: float = 15.0
     xy_rounds: int = 6
@@ -181,6 +193,25 @@ def reference_finger(model, finger: str = "index") -> tuple[float, float]:
     names = [k for k, n in enumerate(model.sphere_names) if n.startswith(finger + "_")]
     width = 2.0 * float(model.radii[names].mean())
     return length, width
+
+
+def block_size(obs, config: "FingerConfig | None" = None) -> int:
+    """The block size k (>= 1) of finger detection's working resolution on ``obs`` (an Observation):
+    ``config.downsample`` if set, else the k that makes the reference finger ``finger_px`` pixels wide at
+    the hand's mean depth (see FingerConfig)."""
+    cfg = config or FingerConfig()
+    if cfg.downsample is not None:
+        k = int(cfg.downsample)
+        if k < 1:
+            raise ValueError(f"downsample must be a block size >= 1, got {cfg.downsample}")
+        return k
+    if not cfg.finger_px > 0:
+        raise ValueError(f"finger_px must be positive, got {cfg.finger_px}")
+    z = float(obs.mean_depth)
+    if not (z > 0 and math.isfinite(z)):
+        raise ValueError(f"the observation's mean depth must be positive, got {z}")
+    f = math.sqrt(obs.camera.fx * obs.camera.fy)
+    return max(1, int(round(cfg.finger_width_mm * f / (z * cfg.finger_px))))
 
 
 @dataclass
@@ -597,7 +628,7 @@ def detect_fingers(obs, config: FingerConfig | None = None) -> FingerDetection:
     # numpy view of the depth: a torch reduction here costs more than the whole detection when the
     # intra-op thread pool is contended
     depth = obs.depth.numpy() if isinstance(obs.depth, torch.Tensor) else np.asarray(obs.depth, np.float32)
-    grid = _downsample(depth, obs.camera, obs.crop, int(cfg.downsample))
+    grid = _downsample(depth, obs.camera, obs.crop, block_size(obs, cfg))
     if grid.mask.sum() < 8:
         return _empty(obs)
     g, ids, flat = _graph(grid, cfg.geodesic == "surface", cfg.depth_jump_mm)
