@@ -190,3 +190,22 @@ def test_track_reset_every_writes_fit_quality(tmp_path, unit_model):
         ref = nearest_surface_rms(obs.sampled.double().numpy(), centers, unit_model.radii.double().numpy())
         assert abs(line["point_rms_mm"] - ref) < 0.01  # the written pose is rounded to 1e-5
     assert posed >= 1
+
+
+def test_tracker_scales_the_reference_finger():
+    """The detector expects the tracker's hand: on the bundled open-hand SR305 frame (five fingers spread,
+    looked at) the user's fingers measure 1.2-1.33 W of the scale-1 reference, too wide for its width
+    range; at scale 1.15 all five are found (4 at scale 1)."""
+    from torchhand.detect.fingers import reference_finger
+    from torchhand.tracker import Tracker, TrackerConfig
+
+    raw = cv2.imread(str(SR305 / "20210326-230536_30.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) * SR305_UNIT_MM
+    obs = observe(raw, CAM)
+    found = {}
+    for scale in (1.0, 1.15):
+        tracker = Tracker(TrackerConfig(scale=scale, camera="sr305"))
+        length, width = reference_finger(tracker.model)
+        assert abs(tracker.finger_config.finger_width_mm / width - 1) < 0.1
+        assert abs(tracker.finger_config.finger_length_mm / length - 1) < 0.1
+        found[scale] = len(detect_fingers(obs, tracker.finger_config))
+    assert found == {1.0: 4, 1.15: 5}

@@ -113,7 +113,7 @@ def run_acquisition(tracker_config: TrackerConfig, config: AcquisitionConfig | N
         matched = match_tips([f.tip for f in first.fingers], tips, cfg.tip_mm)
         ext = [FINGERS.index(f) for f in extended_fingers(name)]
         obs = first.observation
-        k = block_size(obs, tcfg.fingers) if obs is not None and not obs.empty else 0
+        k = block_size(obs, tracker.finger_config) if obs is not None and not obs.empty else 0
         acquired = [j + 1 for j, e in enumerate(errors) if e <= cfg.success_mm]
         rec = {"frame": i, "class": name, "distance_mm": float(truth[:, 2].mean()), "block_size": k,
                "detections": len(matched), "correct": sum(m >= 0 for m in matched),
@@ -162,7 +162,8 @@ def markdown_table(result: dict) -> str:
     rows = list(result["classes"].items()) + [("all", result["all"])]
     for name, s in rows:
         cells = [name, str(s["n"])] + [fmt(a, True) for a in s["acquired_after_step"]] + [
-            f"{s['median_final_error_mm']:.1f}", str(s["no_pose"]), fmt(s["recall"]), fmt(s["precision"]),
+            "-" if s["median_final_error_mm"] != s["median_final_error_mm"] else f"{s['median_final_error_mm']:.1f}",
+            str(s["no_pose"]), fmt(s["recall"]), fmt(s["precision"]),
             f"{s['detections_per_frame']:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
