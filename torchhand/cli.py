@@ -174,8 +174,14 @@ def cmd_eval_table2(a) -> int:
 def cmd_eval_acquisition(a) -> int:
     from dataclasses import replace
 
-    from .eval.acquisition import AcquisitionConfig, markdown_table, run_acquisition
+    from .eval.acquisition import AcquisitionConfig, combine, markdown_table, run_acquisition
 
+    if a.combine:
+        r = combine([json.loads(Path(p).read_text()) for p in a.combine])
+        print(markdown_table(r))
+        if a.json:
+            Path(a.json).write_text(json.dumps({**r, "markdown": markdown_table(r)}, indent=1))
+        return 0
     _threads(a.threads)
     cfg = _tracker_config(a)
     if a.finger_px is not None or a.downsample is not None:
@@ -183,10 +189,12 @@ def cmd_eval_acquisition(a) -> int:
         if a.finger_px is not None:
             fingers = replace(fingers, finger_px=a.finger_px)
         cfg = replace(cfg, fingers=replace(fingers, downsample=a.downsample))
-    acq = AcquisitionConfig(per_class=a.per_class, steps=a.steps, scale=a.scale, noise=a.noise, seed=a.seed)
+    classes = tuple(c.strip() for c in a.classes.split(",") if c.strip()) if a.classes else AcquisitionConfig.classes
+    acq = AcquisitionConfig(per_class=a.per_class, classes=classes, steps=a.steps, scale=a.scale, noise=a.noise,
+                            seed=a.seed)
 
     def progress(i, n, rec):
-        e = rec["errors_mm"][-1]
+        e = rec["errors_mm"][-1] if rec["errors_mm"] else float("nan")
         print(f"[{i + 1}/{n}] {rec['class']:<11} {rec['distance_mm']:4.0f} mm k={rec['block_size']} fingers "
               f"{rec['correct']}/{rec['detections']} (extended {rec['extended_found']}/{rec['extended']}) "
               f"error {e:6.1f} mm after {len(rec['errors_mm'])} step(s), {rec['seconds']:.2f} s", file=sys.stderr)
@@ -371,7 +379,13 @@ def build_parser() -> argparse.ArgumentParser:
     ac = es.add_parser("acquisition", help="acquisition from scratch and finger detection by pose class on "
                                           "640x480 renders (SR305 camera, wristband gap)")
     ac.add_argument("--per-class", type=int, default=40, help="frames per pose class (5 classes)")
-    ac.add_argument("--steps", type=int, default=3, help="tracker steps on the same frame from no pose")
+    ac.add_argument("--classes", default=None,
+                    help="comma-separated subset of open,pointing,pinch,fist,palm_turned (a class's frames are the "
+                         "same whichever others run: runs of disjoint subsets can be --combine'd)")
+    ac.add_argument("--combine", nargs="+", default=None, metavar="JSON",
+                    help="print the table of earlier runs' --json files (disjoint classes) instead of running")
+    ac.add_argument("--steps", type=int, default=3,
+                    help="tracker steps on the same frame from no pose (0: finger detection alone)")
     ac.add_argument("--scale", type=float, default=1.0)
     _add_bool(ac, "noise", True, "sensor noise model")
     ac.add_argument("--seed", type=int, default=0)

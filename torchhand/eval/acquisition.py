@@ -23,9 +23,10 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
-from ..detect.fingers import block_size
+from ..detect.fingers import block_size, detect_fingers
 from ..model.layout import FINGERS, TIP_JOINTS
 from ..sensing.camera import Camera
+from ..sensing.observation import observe
 from ..synth.poses import POSE_CLASSES, PoseClassConfig, extended_fingers, sample_pose_classes
 from ..synth.scene import SceneConfig, render_scene
 from ..tracker import Tracker, TrackerConfig
@@ -34,7 +35,8 @@ from .metrics import joint_error
 
 @dataclass
 class AcquisitionConfig:
-    """per_class: frames per pose class.  steps: tracker steps on the same frame from no pose.
+    """per_class: frames per pose class.  steps: tracker steps on the same frame from no pose (0: finger
+    detection alone, no acquisition).
     success_mm: acquired when the 6-joint error is at most this.  tip_mm: a detected tip within this of a
     true fingertip (3-D) is correct.  scale: the hand's global scale, rendered and given to the tracker.
     noise: the scene's sensor noise model.  seed: poses and noise."""
@@ -91,6 +93,8 @@ def run_acquisition(tracker_config: TrackerConfig, config: AcquisitionConfig | N
     after each frame.  Returns {"frames": per-frame records, "classes": per-class summaries, "all": the
     summary over every frame, "config": the settings}."""
     cfg = config or AcquisitionConfig()
+    if cfg.steps < 0 or cfg.per_class < 1:
+        raise ValueError(f"steps must be >= 0 and per_class >= 1, got {cfg.steps} and {cfg.per_class}")
     cam = camera or Camera.sr305()
     from dataclasses import replace
 
@@ -99,26 +103,33 @@ def run_acquisition(tracker_config: TrackerConfig, config: AcquisitionConfig | N
     model = tracker.model
     thetas, labels = sample_pose_classes(model, cam, cfg.per_class, cfg.seed, cfg.poses, cfg.classes)
     scene = SceneConfig() if cfg.noise else SceneConfig.clean()
-    rng = np.random.default_rng(cfg.seed + 1)
     records = []
     with torch.no_grad():
         truths = model.joints(thetas)
     for i, (theta, name) in enumerate(zip(thetas, labels)):
-        depth = render_scene(theta, cfg.scale, camera=cam, config=scene, seed=rng).depth
+        # the noise of a frame depends on its class and rank only (as its pose): a run of some classes
+        # measures the same frames as a run of all
+        noise_seed = np.random.default_rng([cfg.seed, POSE_CLASSES.index(name), i // len(cfg.classes), 1])
+        depth = render_scene(theta, cfg.scale, camera=cam, config=scene, seed=noise_seed).depth
         truth = truths[i]
         t0 = time.perf_counter()
-        errors, statuses, first = acquire_frame(tracker, depth, cam, truth, cfg.steps, cfg.success_mm)
+        if cfg.steps > 0:
+            errors, statuses, first = acquire_frame(tracker, depth, cam, truth, cfg.steps, cfg.success_mm)
+            obs, fingers = first.observation, first.fingers
+        else:  # detection alone, on the observation a tracker without a pose makes
+            errors, statuses = [], []
+            obs = observe(depth, cam, tcfg.observation, torch.Generator().manual_seed(tcfg.seed))
+            fingers = detect_fingers(obs, tracker.finger_config) if not obs.empty else []
         seconds = time.perf_counter() - t0
         tips = truth[list(TIP_JOINTS)].double().numpy()
-        matched = match_tips([f.tip for f in first.fingers], tips, cfg.tip_mm)
+        matched = match_tips([f.tip for f in fingers], tips, cfg.tip_mm)
         ext = [FINGERS.index(f) for f in extended_fingers(name)]
-        obs = first.observation
         k = block_size(obs, tracker.finger_config) if obs is not None and not obs.empty else 0
         acquired = [j + 1 for j, e in enumerate(errors) if e <= cfg.success_mm]
         rec = {"frame": i, "class": name, "distance_mm": float(truth[:, 2].mean()), "block_size": k,
                "detections": len(matched), "correct": sum(m >= 0 for m in matched),
                "extended": len(ext), "extended_found": len(set(ext) & set(matched)),
-               "kinds": [f.kind for f in first.fingers], "errors_mm": errors, "statuses": statuses,
+               "kinds": [f.kind for f in fingers], "errors_mm": errors, "statuses": statuses,
                "acquired_at": acquired[0] if acquired else None, "seconds": seconds}
         records.append(rec)
         if progress is not None:
@@ -126,6 +137,22 @@ def run_acquisition(tracker_config: TrackerConfig, config: AcquisitionConfig | N
     classes = {c: summarize_records([r for r in records if r["class"] == c], cfg.steps) for c in cfg.classes}
     return {"frames": records, "classes": classes, "all": summarize_records(records, cfg.steps),
             "config": {**asdict(cfg), "camera": asdict(cam), "tracker_optim": asdict(tcfg.optim)}}
+
+
+def combine(results: list[dict]) -> dict:
+    """One result from several ``run_acquisition`` results over different classes (same other settings),
+    as a run of all their classes would give (each class's frames do not depend on the others)."""
+    if not results:
+        raise ValueError("nothing to combine")
+    steps = {r["config"]["steps"] for r in results}
+    if len(steps) != 1:
+        raise ValueError(f"results with different step counts: {sorted(steps)}")
+    records = [rec for r in results for rec in r["frames"]]
+    classes = [c for c in POSE_CLASSES if any(rec["class"] == c for rec in records)]
+    n = steps.pop()
+    return {"frames": records,
+            "classes": {c: summarize_records([x for x in records if x["class"] == c], n) for c in classes},
+            "all": summarize_records(records, n), "config": {**results[0]["config"], "classes": classes}}
 
 
 def summarize_records(records: list[dict], steps: int) -> dict:
@@ -138,8 +165,8 @@ def summarize_records(records: list[dict], steps: int) -> dict:
              for s in range(1, steps + 1)]
     ext = sum(r["extended"] for r in records)
     det = sum(r["detections"] for r in records)
-    last = np.array([r["errors_mm"][-1] for r in records], np.float64)
-    return {"n": n, "acquired_after_step": after, "acquired": after[-1],
+    last = np.array([r["errors_mm"][-1] if r["errors_mm"] else np.nan for r in records], np.float64)
+    return {"n": n, "acquired_after_step": after, "acquired": after[-1] if after else float("nan"),
             "recall": sum(r["extended_found"] for r in records) / ext if ext else float("nan"),
             "precision": sum(r["correct"] for r in records) / det if det else float("nan"),
             "detections_per_frame": det / n,
@@ -150,8 +177,8 @@ def summarize_records(records: list[dict], steps: int) -> dict:
 def markdown_table(result: dict) -> str:
     """The per-class table of ``run_acquisition``'s result."""
     steps = len(result["all"]["acquired_after_step"])
-    head = ["class", "frames"] + [f"acquired <= {s} step{'s' * (s > 1)}" for s in range(1, steps + 1)] + [
-        "median error (mm)", "no pose", "finger recall", "finger precision", "detections / frame"]
+    acq = [f"acquired <= {s} step{'s' * (s > 1)}" for s in range(1, steps + 1)] + ["median error (mm)", "no pose"]
+    head = ["class", "frames"] + (acq if steps else []) + ["finger recall", "finger precision", "detections / frame"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
 
     def fmt(x, pct=False):
@@ -161,9 +188,10 @@ def markdown_table(result: dict) -> str:
 
     rows = list(result["classes"].items()) + [("all", result["all"])]
     for name, s in rows:
-        cells = [name, str(s["n"])] + [fmt(a, True) for a in s["acquired_after_step"]] + [
+        acq = [fmt(a, True) for a in s["acquired_after_step"]] + [
             "-" if s["median_final_error_mm"] != s["median_final_error_mm"] else f"{s['median_final_error_mm']:.1f}",
-            str(s["no_pose"]), fmt(s["recall"]), fmt(s["precision"]),
-            f"{s['detections_per_frame']:.2f}"]
+            str(s["no_pose"])]
+        cells = [name, str(s["n"])] + (acq if steps else []) + [fmt(s["recall"]), fmt(s["precision"]),
+                                                                 f"{s['detections_per_frame']:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)

@@ -158,21 +158,22 @@ def sample_pose_classes(model: HandModel, camera, per_class: int, seed: int = 0,
                         ) -> tuple[torch.Tensor, list[str]]:
     """``per_class`` poses of each class, classes interleaved (open, pointing, ..., open, ...).
 
-    Returns thetas (len(classes) * per_class, 26) float32 and the class name of each.  The same seed
-    gives the same poses (one numpy Generator drives every draw).  A draw that does not fit in the image
-    (a near hand turned so it spans more than the view) is drawn again, at most 20 times.
+    Returns thetas (len(classes) * per_class, 26) float32 and the class name of each.  Each class draws
+    from its own numpy Generator, seeded by (seed, the class's index in POSE_CLASSES), so a class's poses
+    do not depend on which other classes are drawn.  A draw that does not fit in the image (a near hand
+    turned so it spans more than the view) is drawn again, at most 20 times.
     """
     if per_class < 0:
         raise ValueError(f"per_class must be >= 0, got {per_class}")
     for c in classes:
         _check(c)
-    rng = np.random.default_rng(seed)
+    rngs = {c: np.random.default_rng([seed, POSE_CLASSES.index(c)]) for c in classes}
     thetas, labels = [], []
     for _ in range(per_class):
         for c in classes:
             for attempt in range(20):
                 try:
-                    thetas.append(class_pose(c, model, camera, rng, config))
+                    thetas.append(class_pose(c, model, camera, rngs[c], config))
                     break
                 except ValueError:
                     if attempt == 19:
