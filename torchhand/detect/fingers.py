@@ -75,7 +75,7 @@ class FingerConfig:
             finger this many pixels wide at the hand's mean depth, k = round(W f / (z finger_px)), k >= 1
             (``block_size``).  5.0 is the paper's 160x120 at 350 mm, and keeps k = 2 (the paper's halving)
             for 320x240 frames of a hand at 300-450 mm, where every threshold here was measured; rounding
-            leaves the finger 0.8-1.25x this width (k >= 2).  A low-resolution pixel holds depth if at
+            leaves the finger 1 +- 0.5 / k times this width (k >= 2).  A low-resolution pixel holds depth if at
             least half of its block does (keeps the silhouette where it was).
         downsample: a fixed block size instead (None: from ``finger_px``).
         geodesic: "mask" (the paper: shortest paths over the binary mask, edges in mm at the pixels'
