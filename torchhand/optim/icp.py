@@ -113,3 +113,44 @@ def gauss_newton_subset_step_t(residual_fn: Callable, nearest_fn: Callable, thet
     delta = torch.clamp(delta, -cap, cap)
     theta_new = theta_t + (delta[None] * tangent).sum(1)
     return torch.maximum(torch.minimum(theta_new, upper), lower), e
+
+
+def full_jacobian_t(residual_fn: Callable, theta_t: torch.Tensor):
+    """Residuals and their Jacobian on all D parameters by forward-mode AD, particles last.
+
+    theta_t (D, N); ``residual_fn(theta_t)`` returns one (R, N) tensor or a tuple of them, a function of
+    each particle's column alone (fixed correspondences).  The D directional derivatives are one ``jvp``
+    on the particles repeated D times along the identity: columns j * N + n hold particle n moved along
+    parameter j.  Returns (residuals [(R, N)], Jacobians [(R, D, N)]), one per residual tensor.
+    """
+    d, n = theta_t.shape
+    rep = theta_t[:, None, :].expand(d, d, n).reshape(d, d * n).contiguous()
+    eye = torch.eye(d, dtype=theta_t.dtype, device=theta_t.device)
+    tangent = eye[:, :, None].expand(d, d, n).reshape(d, d * n).contiguous()
+    r, jr = torch.func.jvp(residual_fn, (rep,), (tangent,))
+    r, jr = _pairs(r), _pairs(jr)
+    return [a.reshape(a.shape[0], d, n)[:, 0] for a in r], [b.reshape(b.shape[0], d, n) for b in jr]
+
+
+def normal_equations_t(r, J):
+    """Gauss-Newton's normal equations of residual terms r [(R, N)] and Jacobians J [(R, D, N)]:
+    (A = J^T J (N, D, D), g = J^T r (N, D), E = r^T r (N,))."""
+    A = sum(torch.einsum("rin,rjn->nij", b, b) for b in J)
+    g = sum(torch.einsum("rin,rn->ni", b, a) for a, b in zip(r, J))
+    e = sum((a * a).sum(0) for a in r)
+    return A, g, e
+
+
+def lm_delta(A: torch.Tensor, g: torch.Tensor, lam: torch.Tensor, max_step: torch.Tensor,
+             floor: float = 1e-3) -> torch.Tensor:
+    """The Levenberg-Marquardt step of normal equations A (N, D, D), g (N, D) with damping lam (N,):
+    (A + lam * (diag(A) + floor)) delta = -g, Marquardt's scaling (each parameter damped by its own
+    curvature, so mm and radians need no common unit; ``floor`` keeps a parameter no residual sees
+    solvable).  Each parameter's move is then clamped to max_step (D,): shrinking the whole step instead
+    (its direction kept) let one saturated parameter stall the others (8 perturbed starts of one frame,
+    6 steps: 19.5 mm mean joint error against 13.9 clamped).  Returns delta (N, D)."""
+    diag = A.diagonal(dim1=-2, dim2=-1)
+    damped = A + torch.diag_embed(lam[:, None] * (diag + floor))
+    L, _ = torch.linalg.cholesky_ex(damped)
+    delta = torch.cholesky_solve(-g[..., None], L)[..., 0]
+    return torch.maximum(torch.minimum(delta, max_step), -max_step)

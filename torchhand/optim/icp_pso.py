@@ -21,7 +21,7 @@ from ..cost import CostConfig, ObservationTensors, collision_pairs, nearest_sphe
 from ..isa import AVX512
 from ..model.hand import FKConstants, HandModel, fk_channels
 from ..model.layout import NUM_DOF, TRANSLATION
-from .icp import gauss_newton_step_t, gauss_newton_subset_step_t
+from .icp import full_jacobian_t, gauss_newton_step_t, gauss_newton_subset_step_t, lm_delta, normal_equations_t
 from .kmeans import cluster_best, kmeans_particles
 from .pso import C1, C2, pso_move
 
@@ -42,6 +42,11 @@ class OptimConfig:
     step, as ICP is usually written; must divide icp_steps).  Between refreshes the steps use the
     correspondences of the group's first step: the nearest-sphere table, the step's largest part, is
     built once per group.  Measured in benchmarks/README.md (speed) and the README (accuracy).
+    step: "partial" (the paper's: each ICP step moves ``subset_size`` random parameters) or "lm" (not in
+    the paper: each ICP step is a Levenberg-Marquardt step on all 26 parameters, Jacobian by forward-mode
+    AD, kept only where it lowers the particle's energy; ``docs/optimizer.md``).  lm_damping: the LM
+    damping every particle starts a frame with (divided by 3 after an accepted step, times 10 after a
+    rejected one).
     """
 
     method: str = "icp-pso"
@@ -57,6 +62,8 @@ class OptimConfig:
     c2: float = C2
     elitist: bool = False
     refresh_every: int = 1
+    step: str = "partial"
+    lm_damping: float = 0.01
     compile: bool = False
 
     def __post_init__(self):
@@ -64,6 +71,13 @@ class OptimConfig:
             raise ValueError(f"method must be one of {sorted(DEFAULT_PARTICLES)}, got {self.method!r}")
         if self.particles is not None and self.particles < 1:
             raise ValueError("particles must be >= 1")
+        if self.step not in ("partial", "lm"):
+            raise ValueError(f"step must be 'partial' or 'lm', got {self.step!r}")
+        if self.step == "lm" and (self.subset_size != 1 or self.refresh_every != 1):
+            raise ValueError("the lm step moves all parameters on fresh correspondences: subset_size and "
+                             "refresh_every must stay 1")
+        if self.lm_damping <= 0:
+            raise ValueError(f"lm_damping must be > 0, got {self.lm_damping}")
         if self.refresh_every < 1 or (self.icp_steps % self.refresh_every and self.method != "pso"):
             raise ValueError(f"refresh_every must divide icp_steps ({self.icp_steps}), got {self.refresh_every}")
 
@@ -315,6 +329,70 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
     return run
 
 
+def _make_lm_steps(scale: float, cfg: OptimConfig):
+    """The Levenberg-Marquardt ICP step (``OptimConfig.step == "lm"``) as pure functions of tensors,
+    particles last: ``start(x, fr, const) -> (e (N,), idx (S, N))`` scores poses x (26, N) on their nearest
+    spheres; ``lm_step(x, e, idx, lam, fr, const) -> (x, e, idx, lam)`` takes one step on every particle.
+
+    One step: the residuals and their (R, 26) Jacobian (forward-mode AD) on the correspondences idx of
+    the current pose, the damped normal equations solved (``lm_delta``), the candidate clamped into the
+    joint limits and scored on its own nearest spheres, and kept only if its energy is lower: then the
+    damping lam (N,) falls by 3, else it rises by 10 and the particle stays.  So e is always the true
+    energy of x (with x's own correspondences), and it never rises."""
+    _, _, nearest = _make_steps(scale, cfg)
+    fixed, d = _fixed_point_keys(), NUM_DOF
+
+    def energy(t, idx, fr, const):
+        r = _energy_terms(t, fr, const, scale, idx, joints=False, fixed_point=fixed)[0]
+        return sum((a * a).sum(0) for a in r)
+
+    def start(x, fr, const):
+        idx = nearest(x, fr, const)
+        return energy(x, idx, fr, const), idx
+
+    def lm_step(x, e, idx, lam, fr, const):
+        s, n = idx.shape
+        idx_rep = idx[:, None, :].expand(s, d, n).reshape(s, d * n)
+        r, J = full_jacobian_t(
+            lambda t: _energy_terms(t, fr, const, scale, idx_rep, joints=False, fixed_point=fixed)[0], x)
+        A, g, _ = normal_equations_t(r, J)
+        delta = lm_delta(A, g, lam, const.max_step)
+        cand = torch.maximum(torch.minimum(x + delta.T, const.upper), const.lower)
+        e_c, idx_c = start(cand, fr, const)
+        ok = e_c < e  # False for a NaN candidate: the particle stays
+        return (torch.where(ok, cand, x), torch.where(ok, e_c, e), torch.where(ok, idx_c, idx),
+                torch.where(ok, lam * (1.0 / 3.0), lam * 10.0).clamp(1e-6, 1e6))
+
+    return start, lm_step
+
+
+def _make_lm_frame(scale: float, cfg: OptimConfig):
+    """``_make_frame``'s ``run`` with ``_make_lm_steps``' steps, the same signature (the partial steps'
+    parameter draws are unused): every generation, ``icp_steps`` LM steps on all particles, then the
+    paper's personal-best update, k-means and PSO move.  A plain loop: with a few steps per generation it
+    unrolls into one compiled graph (``torch.linalg`` does not compile inside inductor's scan bodies in
+    torch 2.13)."""
+    _, finish, _ = _make_steps(scale, cfg)
+    start, lm_step = _make_lm_steps(scale, cfg)
+    m = cfg.steps
+
+    def run(x, v, pbest_x, pbest_e, params, r1, r2, fr: _Frame, const: _Constants):
+        lam = torch.full_like(pbest_e, cfg.lm_damping)
+        costs, poses = [], []
+        for gi in range(params.shape[0]):
+            e, idx = start(x, fr, const)
+            for _ in range(m):
+                x, e, idx, lam = lm_step(x, e, idx, lam, fr, const)
+            better = e < pbest_e
+            pbest_x, pbest_e = torch.where(better, x, pbest_x), torch.where(better, e, pbest_e)
+            x, v, pbest_x, pbest_e, bc, bp = finish(x, v, pbest_x, pbest_e, r1[gi], r2[gi], fr, const)
+            costs.append(bc)
+            poses.append(bp)
+        return x, torch.stack(costs), torch.stack(poses)
+
+    return run
+
+
 _COMPILED: dict = {}
 _LOOP = "scan"
 # Inductor options of the compiled frame.  The first two were measured while the frame was still several
@@ -376,7 +454,7 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     key = (scale, repr(replace(cfg, particles=None, generations=0)), shape if cfg.compile else None)
     fn = _COMPILED.get(key)
     if fn is None:
-        fn = _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
+        fn = _make_lm_frame(scale, cfg) if cfg.step == "lm" else _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
         if cfg.compile:
             fn = _compile(fn)
         _COMPILED[key] = fn
