@@ -208,6 +208,46 @@ def _opt_ms(model, optim_cfg, obs, theta, repeats: int) -> tuple[float, float]:
     return float(np.median(ts) * 1e3), first
 
 
+def _compare_configs(names: list, depths, joints, poses, passes: int) -> dict:
+    """``--configs``: presets side by side, compiled, end to end on the clip.  The presets take turns pass by
+    pass (a pass: the clip from the ground truth), so that a shared machine's slow phases fall on all of
+    them alike.  Per preset: the first frame's seconds (compile, or load from inductor's disk cache), the
+    per-stage medians over the passes after the first frame, FPS = 1000 / median total ms, the mean 6-joint
+    error of the first pass, and resident memory after the first and the last pass (MB)."""
+    import psutil
+
+    from torchhand import Camera, Tracker, TrackerConfig
+    from torchhand.eval.metrics import joint_error
+
+    cam, truth = Camera.msra(), torch.tensor(np.asarray(joints[: len(depths)]), dtype=torch.float32)
+    rows = {}
+    for name in names:
+        cfg = replace(TrackerConfig.load(name), scale=1.1)
+        rows[name] = {"tracker": Tracker(replace(cfg, optim=replace(cfg.optim, compile=True))), "stages": [],
+                      "rss_mb": []}
+    for k in range(passes):
+        for name, row in rows.items():
+            tracker = row["tracker"]
+            tracker.reset(poses[0])
+            results = []
+            for i, d in enumerate(depths):
+                t0 = time.perf_counter()
+                results.append(tracker.step(d, cam))
+                if k == 0 and i == 0:
+                    row["first_frame_s"] = time.perf_counter() - t0
+                elif i > 0:
+                    row["stages"].append(results[-1].timings_ms)
+            if k == 0:
+                row["error_mm"] = float(joint_error(torch.stack([r.joints for r in results]), truth).mean())
+            row["rss_mb"].append(psutil.Process().memory_info().rss / 2**20)
+    out = {}
+    for name, row in rows.items():
+        st = _stage_medians(row["stages"], skip=0)
+        out[name] = {"fps": 1e3 / st["total"], "stages_ms": st, "first_frame_s": row["first_frame_s"],
+                     "error_mm": row["error_mm"], "rss_mb_first_pass": row["rss_mb"][0], "rss_mb_last_pass": row["rss_mb"][-1]}
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true", help="short clip, short long-run, 2-generation scaling probes")
@@ -223,6 +263,10 @@ def main(argv=None) -> int:
     p.add_argument("--first-frame-only", action="store_true",
                    help="only the first compiled frame, in this process; prints its JSON (what the full run spawns "
                         "twice on an empty inductor cache)")
+    p.add_argument("--configs", default=None,
+                   help="comma-separated presets (e.g. paper.yaml,default.yaml): only their end-to-end rows, "
+                        "compiled, the presets taking turns pass by pass")
+    p.add_argument("--passes", type=int, default=3, help="passes of the clip per preset with --configs")
     p.add_argument("--clip-dir", default=None,
                    help="read the clip from this directory instead of rendering it (the full run passes its own "
                         "to the --memory-only and --first-frame-only processes)")
@@ -241,6 +285,23 @@ def main(argv=None) -> int:
     from torchhand.tracker import wrist_cut_plane
 
     depths, joints, poses, clip_dir = _clip(frames, a.clip_dir)
+    if a.configs:
+        names = [c.strip() for c in a.configs.split(",") if c.strip()]
+        res = {"cpu": _cpu(), "torch": torch.__version__, "threads": a.threads, "frames": frames,
+               "passes": a.passes, "loadavg_start": os.getloadavg(),
+               "configs": _compare_configs(names, depths, joints, poses, a.passes), "loadavg_end": os.getloadavg()}
+        print(f"{res['cpu']}, {a.threads} threads, {frames} frames x {a.passes} passes, load average "
+              f"{res['loadavg_start'][0]:.1f} -> {res['loadavg_end'][0]:.1f}")
+        print(f"{'preset':<16} {'FPS':>6} {'total':>7} {'optimize':>8} {'prep+det+init':>13} {'error mm':>8} "
+              f"{'1st frame s':>11} {'RSS MB':>13}")
+        for name, r in res["configs"].items():
+            st = r["stages_ms"]
+            print(f"{name:<16} {r['fps']:6.1f} {st['total']:7.1f} {st['optimize']:8.1f} "
+                  f"{st['preprocess'] + st['detect'] + st['init']:13.1f} {r['error_mm']:8.2f} {r['first_frame_s']:11.1f} "
+                  f"{r['rss_mb_first_pass']:6.0f}->{r['rss_mb_last_pass']:.0f}")
+        if a.json:
+            Path(a.json).write_text(json.dumps(res, indent=1))
+        return 0
     base = replace(TrackerConfig.load("paper.yaml"), scale=1.1)
     base = replace(base, optim=replace(base.optim, compile=False))  # the eager reference; compiled below
     if a.first_frame_only:

@@ -2,7 +2,9 @@
 # motion: Table 2 over thirty seeds (README, Several seeds) 25.08 mm against paper.yaml's 20.72.
 scale: 1.0
 camera: msra
+spheres: null     # the rest-pose sphere table (configs/hand/spheres.yaml)
 finger_init: true
+init_from_last: false
 init_fraction: 0.25
 observation:
   num_samples: 256

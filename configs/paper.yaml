@@ -3,7 +3,9 @@
 # 5 deg / 15 mm, 1/4 of the particles from finger-based initialization.
 scale: 1.0
 camera: msra
+spheres: null     # the rest-pose sphere table (configs/hand/spheres.yaml)
 finger_init: true
+init_from_last: false
 init_fraction: 0.25
 observation:
   num_samples: 256

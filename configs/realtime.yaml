@@ -9,7 +9,9 @@
 # (each of the two settings alone costs 2.4-3.3 mm).
 scale: 1.0
 camera: msra
+spheres: null     # the rest-pose sphere table (configs/hand/spheres.yaml)
 finger_init: true
+init_from_last: false
 init_fraction: 0.25
 observation:
   num_samples: 256

@@ -10,9 +10,9 @@ from torchhand.synth import SceneConfig, render_frame
 from torchhand.tracker import STATUSES, Tracker, TrackerConfig
 
 # A reduced budget keeps the test fast; the protocol is the same as the paper's tracker.
-SMALL = dict(scale=1.1, optim=OptimConfig(particles=16, generations=8))
+SMALL = dict(scale=1.1, spheres=None, init_from_last=False, optim=OptimConfig(particles=16, generations=8))
 # the robustness test tracks 16 frames of fast motion: half the paper's generations
-MEDIUM = dict(scale=1.1, optim=OptimConfig(particles=32, generations=10))
+MEDIUM = dict(scale=1.1, spheres=None, init_from_last=False, optim=OptimConfig(particles=32, generations=10))
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +115,12 @@ def test_presets_load():
     rt = TrackerConfig.load("realtime.yaml")
     assert (rt.optim.generations, rt.optim.refresh_every) == (14, 10)
     assert replace(rt, optim=replace(rt.optim, generations=20, refresh_every=1)) == paper
+    # default.yaml is what TrackerConfig() holds: the LM step, with accurate.yaml's other three changes
+    default = TrackerConfig.load("default.yaml")
+    assert default == TrackerConfig()
+    assert (default.optim.step, default.optim.elitist, default.init_from_last, default.spheres) == (
+        "lm", True, True, "spheres_visible.yaml")
+    assert paper.optim.step == "partial" and paper.optim == OptimConfig(particles=32, compile=True)
     with pytest.raises(ValueError, match="unknown setting"):
         TrackerConfig.load({"optim": {"particle": 3}})
     # a sphere table named by file in configs/hand/: the tracker's model carries it

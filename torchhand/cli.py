@@ -44,7 +44,7 @@ def cmd_demo(a) -> int:
     if not (data / "Subject1" / "joint.txt").exists() or a.rerender:
         print(f"rendering {a.frames} frames of MSRA subject-1 motion (LibHand mesh, sensor noise) into {data}")
         synthesize_subject(data, "Subject1", frames=f"0:{a.frames}", scale=1.1, noise=True, seed=0)
-    config = _tracker_config(a)
+    config = _tracker_config(a, "default.yaml")
     r = run_tracking(data, "Subject1", 1.1, "icp-pso", True, None, config=config,
                      on_frame=_overlay_writer(out / "overlay", max(1, a.frames // 8)))
     plot_errors({"ICP-PSO*": r["per_frame_error_mm"]}, out / "errors.png", "demo: per-frame error (wrist + 5 tips)")
@@ -55,10 +55,12 @@ def cmd_demo(a) -> int:
     return 0
 
 
-def _tracker_config(a):
+def _tracker_config(a, preset: str = "paper.yaml"):
+    """The --config preset, else ``preset``: the evaluations reproduce the paper's tracker by default,
+    demo and track run the default preset (configs/default.yaml, what TrackerConfig() holds)."""
     from .tracker import TrackerConfig
 
-    cfg = TrackerConfig.load(a.config) if getattr(a, "config", None) else TrackerConfig.load("paper.yaml")
+    cfg = TrackerConfig.load(a.config) if getattr(a, "config", None) else TrackerConfig.load(preset)
     if getattr(a, "compile", None) is not None:  # the flag overrides the preset (presets compile)
         from dataclasses import replace
 
@@ -191,7 +193,7 @@ def cmd_track(a) -> int:
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
     from dataclasses import replace
 
-    cfg = replace(_tracker_config(a), scale=a.scale)
+    cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
     tracker = Tracker(cfg)
     out = open(a.out, "w") if a.out != "-" else sys.stdout
     writer, odir = None, None
@@ -255,7 +257,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="out/demo")
     d.add_argument("--frames", type=int, default=40)
     d.add_argument("--rerender", action="store_true")
-    d.add_argument("--config", default=None, help="tracker preset YAML (default configs/paper.yaml)")
+    d.add_argument("--config", default=None, help="tracker preset YAML (default configs/default.yaml)")
     _add_bool(d, "compile", None, _COMPILE_HELP)
     d.add_argument("--threads", type=int, default=None)
     d.set_defaults(func=cmd_demo)

@@ -1,6 +1,6 @@
 """The per-frame loop: depth -> observation -> finger detection -> particles -> optimizer -> pose.
 
-    tracker = Tracker(TrackerConfig())               # the paper's settings
+    tracker = Tracker(TrackerConfig())               # the default preset (configs/default.yaml)
     tracker.reset(pose)                              # or let finger detection initialise
     result = tracker.step(depth)                     # FrameResult: pose, joints, cost, status, timings
     for result in tracker.track(frames, pipelined=True): ...   # next frame prepared during the optimizer
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -31,6 +31,8 @@ from .optim.icp_pso import OptimConfig, Optimizer
 from .optim.particles import init_particles
 
 STATUSES = ("tracking", "reinitialized", "lost", "empty")
+# the default preset's optimizer (configs/default.yaml; tests/test_tracker.py holds the two equal)
+DEFAULT_OPTIM = OptimConfig(step="lm", particles=32, generations=5, icp_steps=2, clusters=4, elitist=True, compile=True)
 
 
 def wrist_cut_plane(model: HandModel, pose: torch.Tensor, offset_mm: float):
@@ -62,7 +64,8 @@ def sphere_table_path(name: str | None):
 
 @dataclass
 class TrackerConfig:
-    """Everything the tracker needs; ``configs/paper.yaml`` holds the paper's values.
+    """Everything the tracker needs.  The defaults are ``configs/default.yaml``'s (the best measured
+    preset: Levenberg-Marquardt ICP steps, ``docs/optimizer.md``); ``configs/paper.yaml`` holds the paper's.
 
     finger_init: seed ``init_fraction`` of the particles from finger-based initialization when the
         detection is trusted (paper: 1/4).  trust_min_fingers / trust_min_confidence: detection is
@@ -91,10 +94,10 @@ class TrackerConfig:
 
     scale: float = 1.0
     camera: str = "msra"
-    spheres: str | None = None
+    spheres: str | None = "spheres_visible.yaml"
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     cost: CostConfig = field(default_factory=CostConfig)
-    optim: OptimConfig = field(default_factory=OptimConfig)
+    optim: OptimConfig = field(default_factory=lambda: replace(DEFAULT_OPTIM))
     fingers: FingerConfig = field(default_factory=FingerConfig)
     init: InitConfig = field(default_factory=InitConfig)
     forth: ForthConfig = field(default_factory=ForthConfig)
@@ -104,7 +107,7 @@ class TrackerConfig:
     trust_min_fingers: int = 2
     trust_min_confidence: float = 0.5
     max_init_hypotheses: int = 4
-    init_from_last: bool = False
+    init_from_last: bool = True
     lost_point_rms_mm: float = 9.0
     wrist_cut_mm: float | None = 15.0
     motion_prediction: float = 0.0

@@ -366,15 +366,27 @@ def _make_lm_steps(scale: float, cfg: OptimConfig):
     return start, lm_step
 
 
-def _make_lm_frame(scale: float, cfg: OptimConfig):
+def _make_lm_frame(scale: float, cfg: OptimConfig, compiled: bool = False):
     """``_make_frame``'s ``run`` with ``_make_lm_steps``' steps, the same signature (the partial steps'
     parameter draws are unused): every generation, ``icp_steps`` LM steps on all particles, then the
-    paper's personal-best update, k-means and PSO move.  A plain loop: with a few steps per generation it
-    unrolls into one compiled graph (``torch.linalg`` does not compile inside inductor's scan bodies in
-    torch 2.13)."""
+    paper's personal-best update, k-means and PSO move.
+
+    compiled: the three units (score, LM step, generation's end) are each compiled once and called from a
+    Python loop, a few calls per generation, instead of one compiled call per frame: ``torch.linalg``'s
+    solve does not compile inside inductor's scan bodies (torch 2.13), and the frame unrolled into one
+    graph took 20 minutes to compile on the shared 2-core machine (5 generations x 2 steps), once per
+    particle, generation and step count.  No unit synchronises with the host."""
     _, finish, _ = _make_steps(scale, cfg)
     start, lm_step = _make_lm_steps(scale, cfg)
     m = cfg.steps
+
+    def end(x, v, pbest_x, pbest_e, e, r1, r2, fr, const):
+        better = e < pbest_e
+        pbest_x, pbest_e = torch.where(better, x, pbest_x), torch.where(better, e, pbest_e)
+        return finish(x, v, pbest_x, pbest_e, r1, r2, fr, const)
+
+    if compiled:
+        start, lm_step, end = _compile(start), _compile(lm_step), _compile(end)
 
     def run(x, v, pbest_x, pbest_e, params, r1, r2, fr: _Frame, const: _Constants):
         lam = torch.full_like(pbest_e, cfg.lm_damping)
@@ -383,9 +395,7 @@ def _make_lm_frame(scale: float, cfg: OptimConfig):
             e, idx = start(x, fr, const)
             for _ in range(m):
                 x, e, idx, lam = lm_step(x, e, idx, lam, fr, const)
-            better = e < pbest_e
-            pbest_x, pbest_e = torch.where(better, x, pbest_x), torch.where(better, e, pbest_e)
-            x, v, pbest_x, pbest_e, bc, bp = finish(x, v, pbest_x, pbest_e, r1[gi], r2[gi], fr, const)
+            x, v, pbest_x, pbest_e, bc, bp = end(x, v, pbest_x, pbest_e, e, r1[gi], r2[gi], fr, const)
             costs.append(bc)
             poses.append(bp)
         return x, torch.stack(costs), torch.stack(poses)
@@ -454,9 +464,12 @@ def _frame_fn(scale: float, cfg: OptimConfig, shape: tuple):
     key = (scale, repr(replace(cfg, particles=None, generations=0)), shape if cfg.compile else None)
     fn = _COMPILED.get(key)
     if fn is None:
-        fn = _make_lm_frame(scale, cfg) if cfg.step == "lm" else _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
-        if cfg.compile:
-            fn = _compile(fn)
+        if cfg.step == "lm":
+            fn = _make_lm_frame(scale, cfg, cfg.compile)
+        else:
+            fn = _make_frame(scale, cfg, _LOOP if cfg.compile else "python")
+            if cfg.compile:
+                fn = _compile(fn)
         _COMPILED[key] = fn
     return fn
 
