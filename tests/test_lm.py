@@ -113,3 +113,18 @@ def test_lm_optimizer_recovers_a_20mm_perturbation(model, frame):
     res = opt(obs, init_particles(model, start, 16, g), g)
     err = float(joint_error(model.joints(res.best[None]), truth)[0])
     assert err < 8.0, err  # 6.5 mm measured (the start: 19-21 mm)
+
+
+@pytest.mark.slow
+def test_lm_eager_and_compiled_agree(model, frame):
+    """The compiled LM units against the eager frame on the same draws: the same best pose to float
+    rounding (an acceptance test decided the other way would move a particle by a whole step, ~mm)."""
+    theta, obs = frame
+    from torchhand.optim.particles import init_particles
+
+    init = init_particles(model, perturb_to_level(model, theta, 15, 25, 1, torch.Generator().manual_seed(3))[0], 8,
+                          torch.Generator().manual_seed(3))
+    out = [Optimizer(model, OptimConfig(step="lm", particles=8, generations=2, icp_steps=2, compile=c))(
+        obs, init, torch.Generator().manual_seed(4)) for c in (False, True)]
+    assert torch.allclose(model.joints(out[0].best[None]), model.joints(out[1].best[None]), atol=0.05)
+    assert torch.allclose(out[0].trace_cost, out[1].trace_cost, rtol=1e-4)

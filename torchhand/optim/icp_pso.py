@@ -210,7 +210,8 @@ def _compile(fn):
 def _make_steps(scale: float, cfg: OptimConfig):
     """The two units of a generation as pure functions of tensors (``scale`` and the settings are baked
     in): ``icp_step`` (one partial Gauss-Newton step on all particles with the personal-best update) and
-    ``finish`` (evaluate, update bests, k-means, PSO move).  State is particles last: x, v, pbest_x (26, N)."""
+    ``finish`` (evaluate, update bests, k-means, PSO move); also ``nearest`` (the correspondences of
+    poses) and ``finish_scored`` (``finish`` given the poses' energy and joints).  State is particles last: x, v, pbest_x (26, N)."""
     k, move = cfg.k, cfg.method != "icp"
     kmeans_iters, subset, c1, c2, elitist = cfg.kmeans_iters, cfg.subset_size, cfg.c1, cfg.c2, cfg.elitist
     fixed = _fixed_point_keys()
@@ -235,7 +236,10 @@ def _make_steps(scale: float, cfg: OptimConfig):
 
     def finish(x, v, pbest_x, pbest_e, r1, r2, fr: _Frame, const: _Constants):
         r, joints_t = _energy_terms(x, fr, const, scale, fixed_point=fixed)
-        e = sum((a * a).sum(0) for a in r)
+        return finish_scored(x, v, pbest_x, pbest_e, sum((a * a).sum(0) for a in r), joints_t, r1, r2, const)
+
+    def finish_scored(x, v, pbest_x, pbest_e, e, joints_t, r1, r2, const: _Constants):
+        """``finish`` given the energy e (N,) and joints_t (3, 21, N) of x."""
         better = e < pbest_e
         pbest_x = torch.where(better, x, pbest_x)
         pbest_e = torch.where(better, e, pbest_e)
@@ -253,7 +257,7 @@ def _make_steps(scale: float, cfg: OptimConfig):
         best_e, best = pbest_e.min(0, keepdim=True)
         return x, v, pbest_x, pbest_e, best_e[0], pbest_x.index_select(1, best)[:, 0]
 
-    return icp_step, finish, nearest
+    return icp_step, finish, nearest, finish_scored
 
 
 def _make_frame(scale: float, cfg: OptimConfig, loop: str):
@@ -265,7 +269,7 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
     ``torch._higher_order_ops.scan``, nested in a scan over the generations: one compiled call per frame,
     each unit compiled once), "scan-steps" (scan over the steps only, Python loop over generations).
     """
-    icp_step, finish, nearest = _make_steps(scale, cfg)
+    icp_step, finish, nearest, _ = _make_steps(scale, cfg)
     m, c = cfg.steps, cfg.refresh_every
 
     def steps_python(x, pbest_x, pbest_e, params_g, fr, const):
@@ -339,7 +343,7 @@ def _make_lm_steps(scale: float, cfg: OptimConfig):
     joint limits and scored on its own nearest spheres, and kept only if its energy is lower: then the
     damping lam (N,) falls by 3, else it rises by 10 and the particle stays.  So e is always the true
     energy of x (with x's own correspondences), and it never rises."""
-    _, _, nearest = _make_steps(scale, cfg)
+    nearest = _make_steps(scale, cfg)[2]
     fixed, d = _fixed_point_keys(), NUM_DOF
 
     def energy(t, idx, fr, const):
@@ -376,14 +380,14 @@ def _make_lm_frame(scale: float, cfg: OptimConfig, compiled: bool = False):
     solve does not compile inside inductor's scan bodies (torch 2.13), and the frame unrolled into one
     graph took 20 minutes to compile on the shared 2-core machine (5 generations x 2 steps), once per
     particle, generation and step count.  No unit synchronises with the host."""
-    _, finish, _ = _make_steps(scale, cfg)
+    finish_scored = _make_steps(scale, cfg)[3]
     start, lm_step = _make_lm_steps(scale, cfg)
     m = cfg.steps
 
     def end(x, v, pbest_x, pbest_e, e, r1, r2, fr, const):
-        better = e < pbest_e
-        pbest_x, pbest_e = torch.where(better, x, pbest_x), torch.where(better, e, pbest_e)
-        return finish(x, v, pbest_x, pbest_e, r1, r2, fr, const)
+        # x's energy is known from its last step: only its joints (for k-means) are left to compute
+        _, joints_t = fk_channels(x, const.fk, scale, joints=True)
+        return finish_scored(x, v, pbest_x, pbest_e, e, joints_t, r1, r2, const)
 
     if compiled:
         start, lm_step, end = _compile(start), _compile(lm_step), _compile(end)
