@@ -5,12 +5,11 @@ import torch
 
 from torchhand.eval.metrics import joint_error
 from torchhand.eval.perturb import perturb_to_level
-from torchhand.model.hand import FKConstants
+from torchhand.model.hand import FKConstants, fk_channels
 from torchhand.optim.icp import full_jacobian_t, lm_delta
 from torchhand.optim.icp_pso import (OptimConfig, Optimizer, _Constants, _energy_terms, _fixed_point_keys, _Frame,
                                      _make_lm_steps)
 from torchhand.cost import ObservationTensors, nearest_sphere_t
-from torchhand.model.hand import fk_channels
 from torchhand.sensing.camera import Camera
 from torchhand.sensing.observation import observe
 from torchhand.synth import render_frame
