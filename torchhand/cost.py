@@ -44,39 +44,18 @@ class CostTerms(NamedTuple):
     collision: torch.Tensor
 
 
-# Nearest-sphere keys: the (S, K, N) table reduces with one vectorised integer ``amin`` over keys
-# bits(|D|) with the low 6 bits replaced by k < 64, the sphere index, instead of ``argmin``, whose
-# index-tracking reduction compiles to ~1.7x slower code (2.5x in the (N, S, K) layout;
-# benchmarks/README.md); an integer min also avoids the NaN-propagating float min's compare-and-blend
-# per table entry.  A non-negative float's bits order as the float does, so the key is the surface
-# distance D = sqrt(d2) - r reinterpreted as an integer, one AND clearing its sign (the abs) and low
-# bits: two integer ops per table entry where scaling D to a fixed-point integer took four (multiply,
-# convert, shift, abs; session 17: the table alone 0.86x its time, the paper's frame 0.93x paired).
-# Spheres whose surface distances agree to a relative 2^-17 (float32; 2^-46 float64) count as tied and
-# the lower index wins, as with argmin; the residual itself is then computed exactly on the chosen
-# sphere.  A NaN's key is above every finite one.
-#
-# On AVX-512 the bitcast costs more than it saves: inductor has no vectorised bitcast and scalarizes it (a
-# store to the stack and a reload), and GCC splits the 64-byte store into two 32-byte halves, so the reload
-# cannot be forwarded from them and waits for both to reach the cache, for every table entry (session 23's
-# profile: ~55% of the ICP step's parallel region on the instruction after that reload).  There the key is
-# fixed point instead: |D| in units of 2^-20 mm by a vectorised float-to-int conversion, its low 6 bits
-# replaced by the index (ties: an absolute 2^-14 mm), its sign bit set so that x86's "integer indefinite"
-# 0x80000000, the conversion of a NaN and of anything from 2048 mm up (2^43 mm in float64), comes out
-# above every key below 2048 mm: the table alone 0.66x its time, the paper's frame 0.74x paired
-# (benchmarks/README.md, Session 23).  Beyond 2048 mm every sphere ties (with a NaN one too) and the lowest
-# index wins; a clamp at 2048 mm told those apart from NaN only, and cost four of the table's 20 vector
-# operations per entry (a NaN-propagating minimum): without it, and with the slot bits loaded from a table
-# instead of broadcast from the loop counter, the paper's frame 0.97x paired (Session 24).  On AVX2 the
-# store is one 32-byte vector (its reload forwards; session 21's profile found that loop bound by the square
-# root), and session 17's measurement stands.
-#
-# So the key follows the width of the code that computes it, not the machine: fixed point is the default on
-# AVX-512 machines, where torch.compile of user code with default options emits 512-bit vectors, but
-# torchhand's own compiled optimizer emits 256-bit vectors there too (``optim.icp_pso._OPTIONS``) and asks
-# for the bitcast key (``fixed_point=False``): the paper's frame 0.974x paired (Session 25).  Eagerly the two
-# keys cost the same (ATen kernels; 2.8-3.9 ms for a 256 x 48 x 32 table either way), and the optimizer's
-# eager frame asks for the compiled one's key, so that the two differ by float rounding only.
+# Nearest-sphere keys: the (S, K, N) table reduces with one vectorised integer ``amin`` over keys whose
+# low 6 bits hold the sphere index k < 64, because an index-tracking ``argmin`` compiles to much slower
+# code.  Two keys, both ranking surface distances |D| = |sqrt(d2) - r| as a float would, lower index on ties:
+# - bitcast: |D|'s bits read as an integer (a non-negative float's bits order as the float does); ties at
+#   a relative 2^-17 (float32; 2^-46 float64); a NaN ranks above every finite distance.
+# - fixed point: |D| in units of 2^-20 mm by a vectorised float-to-int conversion, sign bit flipped so that
+#   x86's "integer indefinite" (a NaN, or anything from 2048 mm up) ranks above every nearer sphere; ties
+#   at an absolute 2^-14 mm, and beyond 2048 mm every sphere ties.  It exists for 512-bit code, where the
+#   compiler scalarises the bitcast through a stack store its reload cannot be forwarded from.
+# The key follows the vector width of the code that computes it: fixed point by default on AVX-512
+# machines (where torch.compile emits 512-bit code), bitcast for torchhand's optimizer, which compiles
+# 256-bit code everywhere (``optim.icp_pso._OPTIONS``).  Eagerly both keys cost the same.
 _KEY_BITS = 6
 _INT_OF = {torch.float32: torch.int32, torch.float64: torch.int64}
 _FIXED_POINT_KEYS = AVX512
