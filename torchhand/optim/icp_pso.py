@@ -37,11 +37,11 @@ class OptimConfig:
     subset_size: parameters per ICP step (1 = the paper's single random parameter; >1 solves a small
     Gauss-Newton system on a random subset).  max_step_mm / max_step_rad cap one ICP step.
     elitist: not in the paper: each cluster's best particle skips the PSO move and restarts the next
-    generation's ICP steps from its best pose (measured in the README, Table 1).
+    generation's ICP steps from its best pose (docs/results.md, Table 1).
     refresh_every: the point-to-sphere correspondences are found anew every this many ICP steps (1 = every
     step, as ICP is usually written; must divide icp_steps).  Between refreshes the steps use the
     correspondences of the group's first step: the nearest-sphere table, the step's largest part, is
-    built once per group.  Measured in benchmarks/README.md (speed) and the README (accuracy).
+    built once per group (docs/performance.md: speed; docs/results.md: accuracy).
     """
 
     method: str = "icp-pso"
@@ -132,7 +132,7 @@ class _Packed(NamedTuple):
     """A frame and the constants as the scan bodies read them: the small tensors flattened into one buffer
     per dtype, the two maps as they are.  The C++ wrapper re-wraps every tensor a scan body reads in every
     iteration, for the loop's condition and again for its body: 48 tensor handles per ICP step unpacked, 20
-    packed (benchmarks/README.md, Session 16).  ``layout`` (static: Python ints) says where each small
+    packed.  ``layout`` (static: Python ints) says where each small
     tensor lies: (dtype slot, offset, shape)."""
 
     flat: tuple
@@ -317,52 +317,26 @@ def _make_frame(scale: float, cfg: OptimConfig, loop: str):
 
 _COMPILED: dict = {}
 _LOOP = "scan"
-# Inductor options of the compiled frame.  The first two were measured while the frame was still several
-# compiled calls (116 -> 70 ms for the C++ wrapper, 64 -> 54 ms without bounds checks); with one call per
-# frame they are worth 0-25% (benchmarks/ablate_optimizer.py, two runs: 41.2 vs 51.3 / 49.1 ms and
-# 52.7 vs 52.3 / 53.0 ms per frame), the size of this machine's noise.
-# - cpp_wrapper: the Python wrapper of a compiled call allocates buffers and checks inputs per call;
+# Inductor options of the compiled frame (`python benchmarks/ablate_optimizer.py` and
+# `benchmarks/ablate_cost_terms.py` measure them against inductor's defaults):
+# - cpp_wrapper: the Python wrapper of a compiled call allocates buffers and checks inputs per call.
 # - assert_indirect_indexing off: no bounds check per gathered element.  Every index in the hot path is
 #   in range by construction: sphere slots are masked to 6 bits and clamped, map lookups are clamped as
 #   integers (cost.py), the rest are constant tables.
-# - cpp.min_chunk_size 512 (inductor's default, set so that a change of default shows): a loop nest is split
-#   across threads when it has at least this many elements per thread.  In session 4, while the frame was
-#   several compiled calls with a parallel region each, 65536 won (six runs each: 51.3 -> 43.0 ms per
-#   frame): only the nearest-sphere table was parallel.  Since one ICP step is one kernel with one
-#   parallel region (realize_reads_threshold below), a small loop inside it costs the same barrier as an
-#   `omp for` as it does as an `omp single`, so 512 splits the silhouette, collision and Gauss-Newton sums
-#   and the forward kinematics between the threads instead of leaving one waiting.  Paired on the Intel
-#   Xeon (AVX-512; 80-100 blocks of 3 calls, the same best cost): 0.955 / 0.966 / 0.936 of 65536's time;
-#   1024 and 4096 gave 1.017 / 1.008 (the silhouette stays serial; 1.022 / 1.112 on the AMD machine in
-#   session 20), 256 0.961, 128 0.982; on 256-bit code (ATEN_CPU_CAPABILITY=avx2) 0.919
-#   (benchmarks/README.md, Session 24).  Not measured on AVX2 hardware.
-# - the two loop operators marked cacheable: inductor's on-disk caches (the FX graph and AOTAutograd
-#   caches, under TORCHINDUCTOR_CACHE_DIR) skip any graph holding a higher-order operator that is not
-#   marked, so every process compiled the frame anew (60-99 s on the AMD machine).  Marked, a later
-#   process loads it (9-11 s, 5 of them dynamo tracing the frame again; benchmarks/bench_tracker.py).
-#   torch calls the mark unsafe because a cache key might miss what an operator's body depends on; scan
-#   and while_loop bodies are plain graph modules, which the key hashes with the graph
-#   (tests/test_optim.py holds a changed body to a cache miss).  Keyed by the torch version, as the
-#   option's comment in torch/_inductor/config.py suggests.
-# - realize_reads_threshold 8 (inductor's default 4): a value with several users is stored in a buffer
-#   when it reads more than this many inputs; otherwise each loop that uses it recomputes it.  At 4 the
-#   ICP step's parallel loop stores the point term's squared distance, and the serial sums of the
-#   Gauss-Newton step recompute every residual from it: a square root and a radius gather per point and
-#   particle, while the second thread waits.  At 8 the loop stores the residual itself, the sums are three
-#   multiply-adds per element, and the silhouette and collision loops move inside the parallel region
-#   (then on one thread, as `omp single` blocks, until the chunk size above; TORCH_LOGS=output_code).
-#   Paired on the AMD machine (60 pairs, bitwise the same outputs): 0.94 / 0.90 / 0.93 of the paper's
-#   frame, fast.yaml's 0.89, realtime.yaml's 0.99.  It is a narrow optimum: 6 and 7 gave 1.00, 10 to 16
-#   gave 1.12-1.14 (the residual is then recomputed in the sums too).
-#   `python benchmarks/ablate_cost_terms.py --only realize` measures it against the default.
-# - cpp.simdlen 256 on AVX-512 machines (inductor's default there: 512-bit vectors): 256-bit code, as on
-#   AVX2.  On the Intel Xeon of sessions 23-24 the frame's loops are bound by the vector ports, and 512-bit
-#   instructions issue on two ports where 256-bit ones issue on three; the gathers are per lane either way.
-#   Paired (100 blocks of 3 calls, the same best cost): 0.916 of the 512-bit frame's time, 0.904 with the
-#   bitcast keys instead of the fixed-point ones (benchmarks/README.md, Session 24).  Only on AVX-512:
-#   elsewhere 256 may match no vector ISA (ARM), and inductor would fall back to scalar code.  The
-#   nearest-sphere key follows the width (``_fixed_point_keys``): the bitcast one at 256 bits, 0.974 of the
-#   fixed-point one's time, paired, the same best cost (Session 25), fixed point should the option go.
+# - cpp.min_chunk_size 512 (inductor's default, set so that a change of default shows): one ICP step is
+#   one kernel with one parallel region, so small loops inside it (silhouette, collision, Gauss-Newton
+#   sums, forward kinematics) are split between the threads instead of leaving one waiting.
+# - the two loop operators marked cacheable: inductor's on-disk caches skip any graph holding an unmarked
+#   higher-order operator, so every process would compile the frame anew.  torch calls the mark unsafe
+#   because a cache key might miss what an operator's body depends on; scan and while_loop bodies are
+#   plain graph modules, which the key hashes with the graph (tests/test_optim.py holds a changed body to
+#   a cache miss).  Keyed by the torch version, as the option's comment in torch/_inductor/config.py asks.
+# - realize_reads_threshold 8 (default 4): the ICP step's parallel loop then stores the point residual
+#   itself rather than its squared distance, so the Gauss-Newton sums do not recompute a square root and a
+#   radius gather per point and particle.  A narrow optimum: 6-7 and 10-16 measure no better or worse.
+# - cpp.simdlen 256 on AVX-512 machines only (elsewhere 256 may match no vector ISA and inductor would fall
+#   back to scalar code): the frame's loops are bound by the vector ports, and 256-bit instructions issue
+#   on more ports than 512-bit ones.  The nearest-sphere key follows the width (``_fixed_point_keys``).
 _CACHEABLE_LOOPS = {f"torch.ops.higher_order.{op}": torch.__version__ for op in ("scan", "while_loop")}
 _OPTIONS: dict = {"cpp_wrapper": True, "assert_indirect_indexing": False, "cpp.min_chunk_size": 512,
                   "realize_reads_threshold": 8, "unsafe_marked_cacheable_functions": _CACHEABLE_LOOPS,
@@ -459,8 +433,7 @@ class Optimizer:
             keys = torch.rand(G, m, n, NUM_DOF, generator=generator)
             params = keys.argsort(-1)[..., : cfg.subset_size]
         # int32, the same draws: the compiled step compares them with every parameter's index wherever the
-        # one-hot tangent is read, and on AVX2 an int64 comparison is two registers and a repacking (paired
-        # runs in benchmarks/README.md, Session 15)
+        # one-hot tangent is read, and on AVX2 an int64 comparison is two registers and a repacking
         params = params.to(torch.int32)
         r1 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
         r2 = torch.rand(G, n, NUM_DOF, generator=generator, dtype=dtype)
