@@ -47,7 +47,7 @@ def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     Written as a broadcast multiply and a 3-term sum, which torch.compile unrolls into pointwise code,
     and with the batch dimensions *trailing*, so that the particles are the innermost, vectorised
     dimension of every fused loop (with (N, ..., 3, 3) the generated loops run 3-wide masked vectors
-    and re-evaluate sin/cos per matrix entry; benchmarks/README.md)."""
+    and re-evaluate sin/cos per matrix entry)."""
     return (a[:, :, None] * b[None]).sum(1)
 
 
@@ -183,13 +183,13 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float, joints: boo
     n = theta_t.shape[1]
     # the global transform G = [scale R | t] (3, 4, N) and the parts' frames (3, 4, 6, N) as sums of
     # products with constant matrices, with no cat (every part of a cat is a view the C++ wrapper creates
-    # in every ICP step: 44 -> 14 views per step, the paper's frame 0.92-0.96x paired, session 17).  The
-    # constants' zeros and ones only add exact zeros, so G is bitwise that of the explicit formulas
-    # (``euler_xyz_to_matrix``); the parts' frames are too, but for base @ K (below).
+    # in every ICP step: 44 -> 14 views per step).  The constants' zeros and ones only add exact zeros, so
+    # G is bitwise that of the explicit formulas (``euler_xyz_to_matrix``); the parts' frames are too, but
+    # for base @ K (below).
     # cos and sin of the global rotations and the abductions go into one small buffer first: taken in
     # place, the compiled loops re-evaluated them for every matrix entry they feed (9 and 16 times).  This
-    # cat's two parts are views the wrapper creates per call, but it buys more than they cost: the paper's
-    # frame 0.92-0.94x paired, bitwise the same (session 21; with the nine angles concatenated, not gathered: 0.97x)
+    # cat's two parts are views the wrapper creates per call, but it buys more than they cost (bitwise the
+    # same values)
     ang = theta_t.index_select(0, k.rot_angles)  # (9, N): the 3 global rotations, then the 6 parts' abductions
     rot_trig = torch.cat([ang.cos(), ang.sin()])
     cos, sin = rot_trig[:9], rot_trig[9:]
@@ -199,8 +199,8 @@ def fk_channels(theta_t: torch.Tensor, k: FKConstants, scale: float, joints: boo
     G = _mm(_mm(Rx, Ry), Rz) * scale + theta_t[:3, None, :] * k.t_column
     q = theta_t[6:].reshape(5, 4, n)
     # the abducted frames base @ R_abd (4, 4, 6, N) as one 3-term sum with the constants' products instead
-    # of a 4 x 4 product per part and particle in every ICP step (primal and tangent): the paper's frame
-    # 0.98x paired (session 22).  Not bitwise: base @ K is rounded once, in the constants
+    # of a 4 x 4 product per part and particle in every ICP step (primal and tangent).  Not bitwise: base @ K
+    # is rounded once, in the constants
     bR = k.base + sin[3:] * k.base_K + (1 - cos[3:]) * k.base_K2
     A = _mm(G[:, :, None], bR)  # (3, 4, 6, N): part 5 is the palm, G itself
     # phi (3, 5, N) = (flex, flex + pip, flex + pip + dip), summed in that order, as a product with constant
