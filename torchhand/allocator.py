@@ -5,11 +5,11 @@ Why: the compiled optimizer's C++ wrapper allocates every intermediate buffer of
 every iteration (~50 small buffers and ~90 more tensor handles per ICP step, ~13,000 buffers per frame;
 inductor's memory planner, which would pool them, does not compile with the scan's subgraphs in torch
 2.13), and PyTorch allocates CPU tensors with ``posix_memalign``, which in glibc skips the thread cache
-and takes the slow path each time.  Measured on this project's 2-core machine with the poses bitwise the
-same (benchmarks/README.md, ``benchmarks/bench_allocator.py``: the paper's compiled tracker, three
-alternating rounds of fresh processes, glibc 22.1 FPS in session 14):
+and takes the slow path each time.  None of the measures below changes a pose; from fastest to slowest
+(``benchmarks/bench_allocator.py``, docs/performance.md): tcmalloc, glibc tuned with the tensor cache, the
+tensor cache alone, plain glibc.
 
-- tcmalloc serves them from its per-thread cache: 25.0 FPS.  A process cannot swap its malloc once it
+- tcmalloc serves them from its per-thread cache.  A process cannot swap its malloc once it
   runs, so the command line re-executes itself once with ``LD_PRELOAD`` (as Intel's ``ipexrun`` launcher
   does); library users can start Python the same way::
 
@@ -20,17 +20,15 @@ alternating rounds of fresh processes, glibc 22.1 FPS in session 14):
 
   - the tensor cache (``use_tensor_cache``; ``native/tensor_cache.cpp``, compiled once in about a second
     by the C++ compiler torch.compile needs anyway) replaces PyTorch's CPU allocator in the running
-    process by one that keeps freed blocks by size and hands them out again: 23.6 FPS (the optimizer
-    0.90x its time on c10's allocator, paired in one process).  From the API::
+    process by one that keeps freed blocks by size and hands them out again.  From the API::
 
         import torchhand as th
         th.use_tensor_cache()
 
   - glibc tuned (``GLIBC_TUNING``): a larger per-thread cache of small chunks, for the ~140 tensor objects
     (TensorImpl, StorageImpl, handles) the wrapper creates and frees per ICP step, which the cache does
-    not see: 24.2 FPS (the optimizer a further 0.96x, two processes timed in turn).  glibc reads its
-    tunables at start only, so this too needs the re-execution, or for library users the command line
-    that starts Python::
+    not see.  glibc reads its tunables at start only, so this too needs the re-execution, or for library
+    users the command line that starts Python::
 
         GLIBC_TUNABLES=$(python -m torchhand.allocator --tunables) python my_tracking_script.py
 
@@ -50,8 +48,8 @@ from pathlib import Path
 
 ENV = "TORCHHAND_MALLOC"
 _REEXECUTED = "TORCHHAND_MALLOC_REEXECUTED"  # set in the re-executed process: never a second exec
-# (ctypes.util name, the library file's name stem) in order of preference: tcmalloc measured fastest
-# here (34 ms against jemalloc's 37-40 and glibc's 40 per optimizer frame)
+# (ctypes.util name, the library file's name stem) in order of preference: tcmalloc is the fastest of the
+# three for the compiled optimizer's many small allocations (benchmarks/bench_allocator.py)
 CANDIDATES = (("tcmalloc_minimal", "libtcmalloc_minimal"), ("tcmalloc", "libtcmalloc"),
               ("jemalloc", "libjemalloc"))
 _OFF = ("system", "glibc", "off", "none", "0")
@@ -59,14 +57,13 @@ _CACHE = "cache"  # TORCHHAND_MALLOC=cache: no re-execution, the tensor cache
 _TUNED = "tuned"  # TORCHHAND_MALLOC=tuned: glibc tuned and the tensor cache, even where tcmalloc is installed
 # glibc's tunables for the commands' re-execution on glibc (they are read once, at start):
 # - tcache_count: glibc keeps at most 7 freed chunks per size in a thread's cache; the compiled wrapper frees
-#   ~140 tensor objects per ICP step, and the rest go through _int_malloc/_int_free (3% of the optimizer's
-#   samples with the tensor cache, 0.7% with 256, as with 2000; 64: 2.2%);
+#   ~140 tensor objects per ICP step, and the rest go through glibc's slow path; 256 is where a profile
+#   stops finding them (a larger count gains nothing);
 # - mmap_threshold, fixed, which also turns off glibc's moving threshold: after a large block is freed that
 #   threshold rises (up to 32 MB) and later large blocks come from the heap, where 256 cached small chunks
 #   per size keep it from shrinking: an eager 128-particle PSO frame grew a process by 2.3 GB with
 #   tcache_count alone, by 56 MB with both (57 MB untuned).  1 MB rather than glibc's starting 128 KB:
-#   with 128 KB (17 MB) every larger block is mapped and unmapped each time (that threshold alone: the
-#   optimizer 1.03x in one paired run).
+#   with 128 KB every larger block (17 MB) is mapped and unmapped each time.
 # They stay in the environment, so the process's children (inductor's compiler calls, a user's subprocesses)
 # start tuned too.
 GLIBC_TUNING = "glibc.malloc.tcache_count=256:glibc.malloc.mmap_threshold=1048576"
@@ -225,7 +222,7 @@ def use_tensor_cache(limit_mb: float = 64.0, max_block_mb: float = 0.0625) -> No
     Why 64 KB blocks: the compiled optimizer's buffers are smaller (at most (3, 69, 32) floats, 26 KB), and
     every cached block pins its place in glibc's heap: an eager 128-particle PSO frame, whose temporaries
     are megabytes, grows the process by 66 MB with 64 KB blocks, 120 MB with 4 MB ones (3 MB uncached);
-    the optimizer is as fast either way (paired ratio 0.91 / 0.90 against c10's allocator)."""
+    the optimizer is as fast either way."""
     for name, v in (("limit_mb", limit_mb), ("max_block_mb", max_block_mb)):
         if not (isinstance(v, (int, float)) and 0 <= v < float("inf")):
             raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

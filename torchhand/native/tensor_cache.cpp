@@ -4,8 +4,7 @@
 // Why: the compiled optimizer's wrapper allocates ~100 buffers per ICP step anew (~20,000 per frame) and
 // c10's default CPU allocator takes each from posix_memalign, which glibc serves outside its thread cache,
 // on the slow path.  The same sizes recur every step, so a free list per size serves all but the first
-// frame's (0.2% misses).  The paper's compiled optimizer on glibc, paired calls in one process: 40.8 -> 37.0
-// ms per frame (tcmalloc, preloaded, gives ~35); the tracker 20.8 -> 22.8 FPS (benchmarks/README.md).
+// frame's (0.2% misses); benchmarks/bench_allocator.py measures it against c10's allocator and tcmalloc.
 // It holds ~2 MB while tracking.  Built and loaded by torchhand/allocator.py; needs only c10's headers.
 //
 // Layout: every block starts with a 64-byte header holding its size, so the data stays 64-byte aligned
