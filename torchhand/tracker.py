@@ -71,7 +71,7 @@ class TrackerConfig:
     init_from_last: the finger-based seeds' undetected fingers take the last pose's angles instead of
         the paper's curl (not in the paper, whose initialization has no last pose).  On the subject-1
         motion undetected fingers are mostly not curled (fingers held together merge, or hide behind the
-        palm): with the true finger identities the curled tips were 73 mm off.  Measured in the README.
+        palm): with the true finger identities the curled tips were 73 mm off.  ``accurate.yaml`` uses it.
     lost_point_rms_mm: a result whose point residuals (RMS over the sampled points, mm) exceed this
         is "lost": the model does not explain the data (a good fit on our synthetic data is ~2-4 mm).
     wrist_cut_mm: drop depth beyond a plane this far (scale 1) past the last pose's wrist, toward the
@@ -80,12 +80,12 @@ class TrackerConfig:
     spheres: the sphere table, a YAML path or a file name in ``configs/hand/``; None is
         ``configs/hand/spheres.yaml``.  ``spheres_visible.yaml`` is also fitted to what a depth camera
         sees of the articulated LibHand mesh (``accurate.yaml`` uses it; ``python -m
-        torchhand.synth.fit_spheres``; README, Results).
+        torchhand.synth.fit_spheres``).
     baseline: None for the paper's optimizer (``optim``), "forth" for the FORTH render-and-compare PSO
         (``forth``: Oikonomidis et al. 2011, as the paper's Table 2 compares).
     motion_prediction: 0 (the paper) centres the particles on the last pose; a > 0 centres them on
         ``last + a * (last - previous)`` (constant-velocity extrapolation, not in the paper), keeping the
-        last pose itself as one unperturbed particle.  Measured in the README (Table 2).
+        last pose itself as one unperturbed particle.
     seed: the tracker's random generator seed (same seed, same input -> same poses).
     """
 
@@ -196,7 +196,7 @@ class Tracker:
         pose of frame t-1 (the latest known when it is prepared), and the point sampling draws from its
         own generator (seed + 1), so the poses are as good but not identical.  torch.compile guards on
         the thread count, so the first pipelined frame after sequential ones compiles the optimizer
-        again (once per configuration).  Measured in benchmarks/README.md.
+        again (once per configuration).  ``benchmarks/bench_tracker.py`` times both.
         """
         if not pipelined:
             for depth in frames:
