@@ -6,8 +6,7 @@ Same algorithm and float64 maths as the numpy solver in ``init_pose`` (``_Proble
 readable reference: a test holds the two together), one hypothesis at a time.  Why compiled: the numpy
 solver's arrays are at most 8 x 43 x 16, so its time is the ~45 numpy calls per iteration (~1 us each
 when the caches are warm, several times that in the tracker, where 40 ms of optimizer run between two
-initializations).  Numba turns them into one call with no Python in the loop.  Measured in
-benchmarks/README.md (session 8).
+initializations).  Numba turns them into one call with no Python in the loop.
 
 Arrays (float64, C-contiguous): R (B, 3, 3), t (B, 3), ang (B, 10) (abduction, flexion) x 5 fingers;
 targets t_obs, d_obs (B, 5, 3) in model finger order, n_obs (3,); the per-residual weights of
