@@ -4,11 +4,10 @@ component minima, the wrist cut, the hand's pixels and points, the exact distanc
 full-frame distance map.
 
 Why: a 320 x 240 frame is 77k pixels; the array forms pass over it several times and allocate a
-full-frame temporary per step (the wrist cut: three float64 frames, 226 -> 28 us).  The distance
-transform and the full-frame map are slower alone in a loop over one frame than OpenCV's and numpy's
-(426 vs 264 us, 198 vs 120 us) but make the whole ``observe`` faster (1.13 vs 1.19 ms over the clip, two
-alternating runs), where OpenCV's worker threads and numpy's temporaries cost more than in a tight loop.
-Measured in benchmarks/README.md (session 8).
+full-frame temporary per step (the wrist cut: three float64 frames).  The distance transform and the
+full-frame map are slower alone in a loop over one frame than OpenCV's and numpy's, but make the whole
+``observe`` faster inside the tracker, where OpenCV's worker threads and numpy's temporaries cost more
+than in a tight loop.
 """
 from __future__ import annotations
 
