@@ -22,7 +22,7 @@ open hand (theta = 0) and LibHand's bind pose (``theta0``, half curled), both in
   camera, drawn as the tracker samples pixels.  This is the tracker's own point term (Eq. 2) at the true
   pose: the rest-pose vertex fit left the thumb and the palm ~3 mm off the visible skin in articulated
   poses (the skinned mesh bends where rigid sphere chains cannot), and the tracker settled ~5 mm from the
-  truth to explain them (README, Results: the tracking error started at the truth, 5.3 -> 4.4 mm).
+  truth to explain them (``eval msra14 --protocol one-frame``'s error started at the truth measures it).
 """
 from __future__ import annotations
 
