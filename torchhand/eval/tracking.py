@@ -89,7 +89,7 @@ def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale:
     """``run_tracking`` once per tracker seed (the seed drives the particles and the point sampling).
 
     A tracker is chaotic: one lost frame changes every later one, so two seeds of the same configuration
-    differ by several mm over 200 frames (README, Table 2).  Comparing configurations needs several seeds.
+    differ by several mm over 200 frames (docs/results.md).  Comparing configurations needs several seeds.
     Returns the same keys as ``run_tracking`` with the error averaged over seeds (per frame and overall)
     plus ``seeds``, ``seed_mean_error_mm`` (one mean per seed), ``seed_sd_mm`` and ``runs``.
     """
