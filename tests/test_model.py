@@ -50,7 +50,7 @@ def test_fast_fk_without_joints_gives_the_same_centres(model):
 
 
 def test_bones_match_msra_subject1(model):
-    """At scale 1.1 the model's bone lengths are the dataset's (README table, mm)."""
+    """At scale 1.1 the model's bone lengths are the dataset's (torchhand/assets/msra14_subject1/README.md's table, mm)."""
     j = model.joints(torch.zeros(1, 26))[0]
     length = lambda a, b: float((j[a] - j[b]).norm())
     assert length(0, 1) == pytest.approx(69.0, abs=0.1)  # wrist -> index mcp

@@ -107,11 +107,11 @@ def test_presets_load():
     assert (paper.optim.particles, paper.optim.generations, paper.optim.icp_steps, paper.optim.clusters) == (32, 20, 10, 4)
     assert paper.observation.num_samples == 256 and paper.init_fraction == 0.25
     assert not paper.init_from_last and paper.spheres is None  # the paper's initialization and model
-    # accurate.yaml: the README's Table 2 numbers hold for exactly these choices
+    # accurate.yaml: docs/results.md's numbers for it hold for exactly these choices
     acc = TrackerConfig.load("accurate.yaml")
     assert (acc.optim.subset_size, acc.optim.elitist, acc.init_from_last, acc.spheres) == (3, True, True,
                                                                                            "spheres_visible.yaml")
-    # realtime.yaml: the paper's settings but the two the README's speed and accuracy rows are for
+    # realtime.yaml: the paper's settings but for the two that buy its speed
     rt = TrackerConfig.load("realtime.yaml")
     assert (rt.optim.generations, rt.optim.refresh_every) == (14, 10)
     assert replace(rt, optim=replace(rt.optim, generations=20, refresh_every=1)) == paper
