@@ -2,10 +2,9 @@
 # random parameters per step, a damped 3x3 Gauss-Newton solve) instead of the single parameter, elitist
 # ICP-PSO (each cluster's best skips the PSO move), finger-based seeds whose undetected fingers keep the
 # last pose's angles instead of a curl (init_from_last), and the sphere table fitted also to the
-# visible skin of the articulated mesh (spheres_visible.yaml).  Measured on the synthetic subject-1
-# sequence (README, Results; Table 2 ICP-PSO*, scale 1.1): 9.64 mm over twenty seeds (9.98 over the
-# first ten), against 10.70 mm (ten seeds) with the rest-pose table, 11.7 mm (five) without
-# init_from_last either, 14.8 mm with the subset step alone and 23.1 mm with paper.yaml, at ~6 vs ~13 FPS.
+# visible skin of the articulated mesh (spheres_visible.yaml).  Each of the four lowers the tracking
+# error on the synthetic subject-1 sequence; together they cost 2-3x the optimizer's time per frame.
+# Accuracy and speed: docs/results.md, docs/performance.md.
 scale: 1.0
 camera: msra
 spheres: spheres_visible.yaml

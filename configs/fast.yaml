@@ -1,5 +1,5 @@
-# A faster preset: half the generations and 24 particles.  It trades ~2x speed for accuracy on fast
-# motion: Table 2 over thirty seeds (README, Several seeds) 25.08 mm against paper.yaml's 20.72.
+# A faster preset: half the generations and 24 particles.  It trades speed for accuracy on fast
+# motion (docs/results.md).
 scale: 1.0
 camera: msra
 finger_init: true

@@ -1,12 +1,11 @@
 # The paper's tracker cut to a 25 FPS budget on two CPU cores: everything as paper.yaml except two
-# settings the speed needs (README, "Speed"; benchmarks/README.md):
+# settings the speed needs:
 # - the point-to-sphere correspondences are searched once per generation instead of at every ICP step
 #   (refresh_every: 10; the paper does not say how often), which removes 9 of every 11 nearest-sphere
-#   tables, half of the optimizer's time;
+#   tables, about half of the optimizer's time;
 # - 14 generations instead of 20.
-# Accuracy, subject 1 at scale 1.1: one-frame protocol 9.85 mm / 63.3% (paper.yaml 9.99 / 62.8%), but
-# tracking (Table 2, thirty seeds, current code) 23.92 mm against paper.yaml's 20.72: 3.2 mm worse
-# (each of the two settings alone costs 2.4-3.3 mm).
+# It follows one frame of motion as well as paper.yaml but tracks a long sequence less well (each of the
+# two settings alone costs accuracy): docs/results.md.
 scale: 1.0
 camera: msra
 finger_init: true
