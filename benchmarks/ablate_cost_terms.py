@@ -75,7 +75,7 @@ PROBES = [
     ("no collision term", {"collision_residuals_t": _no_collision}, {}),
     ("inductor -ffp-contract=fast (multiply-adds fused; a real candidate)", {},
      {"cpp.enable_floating_point_contract_flag": "fast"}),
-    ("inductor's default realize_reads_threshold 4 (shipped 8 since session 20)", {}, {"realize_reads_threshold": 4}),
+    ("inductor's default realize_reads_threshold 4 (shipped: 8)", {}, {"realize_reads_threshold": 4}),
 ]
 
 

@@ -8,10 +8,10 @@ Variants: the shipped configuration (generations and steps as nested scans: the 
 generation's code); without inductor's C++ wrapper; with inductor's bounds check on every gathered
 element; eager; correspondences refreshed every 2 or 10 ICP steps instead of every step; the subset ICP
 step (with and without the refresh) for comparison; ``cpp.min_chunk_size`` 65536 (the ICP step's small
-loops serial, as ``omp single`` blocks, before session 24), every loop serial, and on AVX-512 machines
-512-bit vectors instead of 256-bit ones.  ``--unrolled`` adds the 20 generations unrolled in the graph (a
-scan over the steps only): its compile did not finish in 8 minutes on this machine, which is why the
-generations are a scan too.
+loops serial, as ``omp single`` blocks), every loop serial, and on AVX-512 machines 512-bit vectors
+instead of 256-bit ones.  ``--unrolled`` adds the 20 generations unrolled in the graph (a scan over the
+steps only): its compile takes more than 8 minutes on two cores, which is why the generations are a
+scan too.
 """
 from __future__ import annotations
 

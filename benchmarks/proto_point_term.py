@@ -11,7 +11,9 @@ extension with ``torch.utils.cpp_extension.load_inline`` (~30 s, needs ninja and
 
     python benchmarks/proto_point_term.py
 
-Result and discussion: benchmarks/README.md, "Inside the ICP step".
+What it shows: the dense C++ loop is about as square-root-bound as inductor's (~20% faster on the point
+term, not worth an extension to build and ship), and both exact prunings cost more than they save, since
+the 32 particles of a frame differ enough that some particle always needs the pair.
 """
 import os, statistics, tempfile, time
 
