@@ -26,10 +26,18 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_tracker.py
 
-# Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (~3% more frames per
-# second than glibc tuned with torchhand's tensor cache, ~13% more than plain glibc: README, Speed).
+# Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (a few percent more
+# frames per second than glibc tuned with torchhand's tensor cache: docs/performance.md).
 # Debian/Ubuntu; root, or sudo.
 malloc:
 	$(if $(filter 0,$(shell id -u)),,sudo) apt-get install -y libtcmalloc-minimal4
 
-.PHONY: install demo test test-slow bench malloc
+# The docs' result tables (README.md, docs/results.md) from the JSON in docs/results/, written by the
+# evaluation commands that docs/results.md lists; `make results-check` fails when a table is stale.
+results: $(STAMP)
+	$(BIN)/python -m torchhand.eval.report README.md docs/results.md
+
+results-check: $(STAMP)
+	$(BIN)/python -m torchhand.eval.report --check README.md docs/results.md
+
+.PHONY: install demo test test-slow bench malloc results results-check
