@@ -381,7 +381,7 @@ def _markdown(o: dict) -> str:
     if o.get("variants"):
         L += ["end to end, wall clock over the clip (median of passes; `step`: Tracker.step per frame, "
               "`pipelined`: Tracker.track(pipelined=True), the next frame prepared while the optimizer runs; "
-              "the error is one pass, and tracking is chaotic: see docs/results.md):", "",
+              "the error is one pass, and tracking is chaotic: see benchmarks/README.md):", "",
               "| variant | FPS | mean 6-joint error (mm) |", "|---|---|---|"]
         L += [f"| {k} | {v['fps']:.2f} | {v['error_mm']:.2f} |" for k, v in o["variants"].items()]
         L.append("")
