@@ -51,7 +51,7 @@ def test_blocks_are_rendered_in_place_and_the_rest_is_kept(tmp_path):
     assert out.startswith("intro\n<!-- results:presets -->\n| preset |") and "old" not in out
     assert "\nmiddle\n" in out and out.endswith("<!-- /results -->\nend\n")
     # mean 12.0, t half-width 4.97, success 25%, three seeds
-    assert "| `paper.yaml` |" in out and "| 12.0 ± 5.0 | 25% | 10.0 | 3 |" in out
+    assert "| `paper.yaml` |" in out and "| 12.0 ± 5.0 | 25% | 3 | – |" in out
     assert "| icp-pso* | 16.9 | 29% | 8.6 |" in out and "| icp-pso | 32.2 | 17% | 10.1 |" in out
     assert render(out, tmp_path) == out  # idempotent
 
@@ -73,3 +73,16 @@ def test_check_mode_reports_stale_files(tmp_path, capsys):
     assert main([str(md), "--results", str(tmp_path)]) == 0
     assert main([str(md), "--results", str(tmp_path), "--check"]) == 0
     assert "20.00, 22.00" in md.read_text() and "--seeds 0,1 " in md.read_text()
+
+
+def test_presets_take_the_speed_ratios_when_measured(tmp_path):
+    _write(tmp_path, "seeds-paper.json", _seeds_json([0, 1], [20.0, 22.0]))
+    _write(tmp_path, "seeds-fast.json", _seeds_json([0, 1], [25.0, 27.0]))
+    _write(tmp_path, "presets-speed.json", {
+        "rounds": 5, "threads": 1, "cpu": "x", "torch": "2.13.0", "load_average": [1.0, 2.0],
+        "presets": {"paper": {"median_ms": 60.0, "ratio_to_paper": 1.0},
+                    "fast": {"median_ms": 20.0, "ratio_to_paper": 0.336}}})
+    out = render("<!-- results:presets -->\n<!-- /results -->\n<!-- results:speed -->\n<!-- /results -->\n",
+                 tmp_path)
+    assert "| 2 | 1.00× paper |" in out and "| 2 | 0.34× paper |" in out
+    assert "| `fast.yaml` | 20.0 | 0.34 |" in out and "--rounds 5 --threads 1" in out

@@ -16,8 +16,9 @@ command that wrote them (the tables print that command under them):
 - ``table2-sSCALE.json``: ``torchhand eval table2 DATA --json ...`` at that scale.
 - ``table1.json``: ``torchhand eval single-frame DATA --compile --json ...``.
 - ``onefr-PRESET.json``: ``torchhand eval msra14 DATA --config PRESET.yaml --protocol one-frame --json ...``.
+- ``presets-speed.json``: ``python benchmarks/bench_presets.py --json ...`` (optional in ``presets``).
 
-Tables: ``presets`` (one line per preset), ``seeds`` (every seed), ``table2`` (all scales) and
+Tables: ``presets`` (one line per preset), ``speed`` (the presets' optimizer times), ``seeds`` (every seed), ``table2`` (all scales) and
 ``table2-summary`` (scale 1.1), ``table1`` and ``table1-summary``, ``onefr``.  A table whose JSON is missing
 raises FileNotFoundError: no table is left silently stale.
 """
@@ -112,15 +113,38 @@ def _available(results: Path, presets=PRESETS) -> list[str]:
     return found
 
 
+def _speed(results: Path) -> dict:
+    """{preset: optimizer time per frame over paper.yaml's} from ``presets-speed.json``
+    (``python benchmarks/bench_presets.py --json ...``), or {} when it is absent."""
+    f = results / "presets-speed.json"
+    return {k: v["ratio_to_paper"] for k, v in _load(f)["presets"].items()} if f.exists() else {}
+
+
 def table_presets(results: Path) -> str:
-    lines = [f"| preset | what it changes | tracking error (mm) | success (< {SUCCESS_MM:g} mm) | FPS, 1 thread | seeds |",
-             "|---|---|---|---|---|---|"]
+    speed = _speed(results)
+    lines = [f"| preset | what it changes | tracking error (mm) | success (< {SUCCESS_MM:g} mm) | seeds | "
+             "optimizer time per frame |", "|---|---|---|---|---|---|"]
     for p in _available(results):
         s = seed_runs(results, p)
         m, _, ci = mean_ci(s["error_mm"])
+        t = f"{speed[p]:.2f}× paper" if p in speed else "–"
         lines.append(f"| `{p}.yaml` | {PRESET_NOTES.get(p, '')} | {m:.1f} ± {ci:.1f} | "
-                     f"{100 * np.mean(s['success']):.0f}% | {np.median(s['fps']):.1f} | {len(s['seeds'])} |")
+                     f"{100 * np.mean(s['success']):.0f}% | {len(s['seeds'])} | {t} |")
     return "\n".join(lines) + "\n"
+
+
+def table_speed(results: Path) -> str:
+    f = results / "presets-speed.json"
+    if not f.exists():
+        raise FileNotFoundError(f"no presets-speed.json in {results}")
+    r = _load(f)
+    lines = [f"{r['cpu']}, torch {r['torch']}, {r['threads']} thread(s), {r['rounds']} alternating rounds, load "
+             f"average {r['load_average'][0]:.1f} → {r['load_average'][1]:.1f}.", "",
+             "| preset | optimizer ms per frame (median) | × paper.yaml (median of rounds) |", "|---|---|---|"]
+    lines += [f"| `{k}.yaml` | {v['median_ms']:.1f} | {v['ratio_to_paper']:.2f} |" for k, v in r["presets"].items()]
+    cmd = (f"python benchmarks/bench_presets.py --rounds {r['rounds']} --threads {r['threads']} "
+           f"--json docs/results/presets-speed.json")
+    return "\n".join(lines) + "\n\n```\n" + cmd + "\n```\n"
 
 
 def table_seeds(results: Path) -> str:
@@ -230,7 +254,7 @@ def table_onefr(results: Path) -> str:
     return "\n".join(lines) + "\n\n```\n" + "\n".join(cmds) + "\n```\n"
 
 
-TABLES = {"presets": table_presets, "seeds": table_seeds, "table2": table_table2,
+TABLES = {"presets": table_presets, "speed": table_speed, "seeds": table_seeds, "table2": table_table2,
           "table2-summary": table_table2_summary, "table1": table_table1, "table1-summary": table_table1_summary,
           "onefr": table_onefr}
 
