@@ -86,3 +86,17 @@ def test_presets_take_the_speed_ratios_when_measured(tmp_path):
                  tmp_path)
     assert "| 2 | 1.00× paper |" in out and "| 2 | 0.34× paper |" in out
     assert "| `fast.yaml` | 20.0 | 0.34 |" in out and "--rounds 5 --threads 1" in out
+
+
+def test_table2_parts_of_one_scale_merge(tmp_path):
+    row = lambda e: {"scale": 1.1, "mean_error_mm": e, "ci95_mm": 1.0, "success_rate": 0.2}
+    _write(tmp_path, "table2-s1.1.json", {"rows": {"pso": row(40.0), "pso*": row(26.0), "icp": row(85.0),
+                                                   "icp*": row(22.0), "icp-pso": row(32.0), "icp-pso*": row(17.0)}})
+    _write(tmp_path, "table2-s1.1-forth.json", {"rows": {"forth": row(30.3), "forth*": row(19.6)}})
+    out = render("<!-- results:table2 -->\n<!-- /results -->\n", tmp_path)
+    assert "| forth | 30.3 ± 1.0 | 20.0% | 35.4 |" in out and "| icp-pso* | 17.0 ± 1.0 | 20.0% | 8.6 |" in out
+    assert "table2 out/data_s1.1 --threads 1 --json docs/results/table2-s1.1.json" in out
+    assert "--threads 1 --methods forth --json docs/results/table2-s1.1-forth.json" in out
+    _write(tmp_path, "table2-s1.1-x.json", {"rows": {"forth": row(31.0)}})
+    with pytest.raises(ValueError, match="row forth"):
+        render("<!-- results:table2 -->\n<!-- /results -->\n", tmp_path)

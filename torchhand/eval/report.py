@@ -13,7 +13,8 @@ command that wrote them (the tables print that command under them):
 
 - ``seeds-PRESET[-PART].json``: ``torchhand eval msra14 DATA --config PRESET.yaml --seeds ... --json ...``;
   several parts of one preset are merged by seed (a seed present twice must hold the same numbers).
-- ``table2-sSCALE.json``: ``torchhand eval table2 DATA --json ...`` at that scale.
+- ``table2-sSCALE[-PART].json``: ``torchhand eval table2 DATA --json ...`` at that scale; parts of one
+  scale (e.g. ``--methods forth`` in ``table2-s1.1-forth.json``) are merged.
 - ``table1.json``: ``torchhand eval single-frame DATA --compile --json ...``.
 - ``onefr-PRESET.json``: ``torchhand eval msra14 DATA --config PRESET.yaml --protocol one-frame --json ...``.
 - ``presets-speed.json``: ``python benchmarks/bench_presets.py --json ...`` (optional in ``presets``).
@@ -35,7 +36,7 @@ from scipy import stats
 
 from .metrics import SUCCESS_MM
 from .single_frame import LEVEL_NAMES, PAPER_SYN
-from .table2 import PAPER_SUBJECT1
+from .table2 import PAPER_SUBJECT1, ROWS
 
 PRESETS = ("paper", "realtime", "fast", "accurate")
 # One line per preset for the README's table: what it changes against the paper's settings.
@@ -162,15 +163,19 @@ def table_seeds(results: Path) -> str:
 
 
 def _table2_files(results: Path) -> list[tuple[float, dict]]:
+    """[(scale, {row: run_tracking result})], largest scale first; files of one scale (``table2-s1.1.json``,
+    ``table2-s1.1-forth.json``) are merged, and a row in two of them must hold the same error."""
     files = sorted(results.glob("table2-s*.json"))
     if not files:
         raise FileNotFoundError(f"no table2-s*.json in {results}")
-    out = []
+    by_scale: dict = {}
     for f in files:
-        rows = _load(f)["rows"]
-        scale = next(iter(rows.values()))["scale"]
-        out.append((scale, rows))
-    return sorted(out, key=lambda t: -t[0])
+        for k, r in _load(f)["rows"].items():
+            rows = by_scale.setdefault(r["scale"], {})
+            if k in rows and rows[k]["mean_error_mm"] != r["mean_error_mm"]:
+                raise ValueError(f"{f}: row {k} at scale {r['scale']} differs from another file's")
+            rows[k] = r
+    return sorted(by_scale.items(), key=lambda t: -t[0])
 
 
 def table_table2(results: Path) -> str:
@@ -188,9 +193,19 @@ def table_table2(results: Path) -> str:
                          f"{r['mean_error_mm']:.1f} ± {r['ci95_mm']:.1f} | {100 * r['success_rate']:.1f}%")
         paper = PAPER_SUBJECT1.get(k)
         lines.append(f"| {k} | " + " | ".join(cells) + f" | {'–' if paper is None else f'{paper:.1f}'} |")
-    cmds = [f"torchhand eval table2 {_DATA.format(scale=s)} --threads 1 --json docs/results/table2-s{s:g}.json"
-            for s, _ in scales]
+    cmds = [f"torchhand eval table2 {_DATA.format(scale=_scale_of(f))} --threads 1"
+            f"{_methods_of(f)} --json docs/results/{f.name}" for f in sorted(results.glob("table2-s*.json"))]
     return "\n".join(lines) + "\n\n```\n" + "\n".join(cmds) + "\n```\n"
+
+
+def _scale_of(f: Path) -> float:
+    return next(iter(_load(f)["rows"].values()))["scale"]
+
+
+def _methods_of(f: Path) -> str:
+    """The ``--methods`` a table2 file was written with, or "" for the default three."""
+    methods = list(dict.fromkeys(k.rstrip("*") for k in _load(f)["rows"]))
+    return "" if methods == list(ROWS) else f" --methods {','.join(methods)}"
 
 
 def table_table2_summary(results: Path) -> str:
