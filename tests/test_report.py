@@ -51,8 +51,8 @@ def test_blocks_are_rendered_in_place_and_the_rest_is_kept(tmp_path):
     assert out.startswith("intro\n<!-- results:presets -->\n| preset |") and "old" not in out
     assert "\nmiddle\n" in out and out.endswith("<!-- /results -->\nend\n")
     # mean 12.0, t half-width 4.97, success 25%, three seeds
-    assert "| `paper.yaml` |" in out and "| 12.0 ± 5.0 | 25% | 3 | – |" in out
-    assert "| icp-pso* | 16.9 | 29% | 8.6 |" in out and "| icp-pso | 32.2 | 17% | 10.1 |" in out
+    assert "| `paper.yaml` |" in out and "| 12.0 ± 5.0 | 25.0% | 3 | – |" in out
+    assert "| icp-pso* | 16.9 | 29.0% | 8.6 |" in out and "| icp-pso | 32.2 | 17.0% | 10.1 |" in out
     assert render(out, tmp_path) == out  # idempotent
 
 

@@ -130,7 +130,7 @@ def table_presets(results: Path) -> str:
         m, _, ci = mean_ci(s["error_mm"])
         t = f"{speed[p]:.2f}× paper" if p in speed else "–"
         lines.append(f"| `{p}.yaml` | {PRESET_NOTES.get(p, '')} | {m:.1f} ± {ci:.1f} | "
-                     f"{100 * np.mean(s['success']):.0f}% | {len(s['seeds'])} | {t} |")
+                     f"{100 * np.mean(s['success']):.1f}% | {len(s['seeds'])} | {t} |")
     return "\n".join(lines) + "\n"
 
 
@@ -213,7 +213,7 @@ def table_table2_summary(results: Path) -> str:
     lines = [f"| row (scale {scale:g}) | ours: E (mm) | S | paper, subject 1: E (mm) |", "|---|---|---|---|"]
     for k, r in rows.items():
         paper = PAPER_SUBJECT1.get(k)
-        lines.append(f"| {k} | {r['mean_error_mm']:.1f} | {100 * r['success_rate']:.0f}% | "
+        lines.append(f"| {k} | {r['mean_error_mm']:.1f} | {100 * r['success_rate']:.1f}% | "
                      f"{'–' if paper is None else f'{paper:.1f}'} |")
     return "\n".join(lines) + "\n"
 
