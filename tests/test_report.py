@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from torchhand.eval.report import main, mean_ci, render, seed_runs
+from torchhand.eval.report import main, mean_ci, paired_difference, render, seed_runs
 
 
 def _seeds_json(seeds, errors, success=0.5, fps=10.0, scale=1.1):
@@ -100,3 +100,13 @@ def test_table2_parts_of_one_scale_merge(tmp_path):
     _write(tmp_path, "table2-s1.1-x.json", {"rows": {"forth": row(31.0)}})
     with pytest.raises(ValueError, match="row forth"):
         render("<!-- results:table2 -->\n<!-- /results -->\n", tmp_path)
+
+
+def test_paired_difference_uses_common_seeds_only(tmp_path):
+    _write(tmp_path, "seeds-paper.json", _seeds_json([0, 1, 2, 3], [20.0, 22.0, 24.0, 99.0]))
+    _write(tmp_path, "seeds-fast.json", _seeds_json([0, 1, 2], [21.0, 24.0, 27.0]))
+    d, ci, n = paired_difference(seed_runs(tmp_path, "paper"), seed_runs(tmp_path, "fast"))
+    # differences 1, 2, 3: mean 2, sd 1, t(0.975, 2) = 4.3027
+    assert n == 3 and d == pytest.approx(2.0) and ci == pytest.approx(4.3027 / math.sqrt(3.0), abs=1e-4)
+    out = render("<!-- results:seeds -->\n<!-- /results -->\n", tmp_path)
+    assert "| +2.00 (-0.48 to +4.48, 3 seeds) |" in out

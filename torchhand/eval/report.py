@@ -148,16 +148,34 @@ def table_speed(results: Path) -> str:
     return "\n".join(lines) + "\n\n```\n" + cmd + "\n```\n"
 
 
+def paired_difference(a: dict, b: dict) -> tuple[float, float, int]:
+    """Mean of b - a over the seeds both ran (two ``seed_runs`` results), the half-width of its 95% t
+    interval, and how many seeds were paired."""
+    ea, eb = dict(zip(a["seeds"], a["error_mm"])), dict(zip(b["seeds"], b["error_mm"]))
+    common = sorted(set(ea) & set(eb))
+    if len(common) < 2:
+        raise ValueError(f"need two common seeds to pair, got {common}")
+    m, _, ci = mean_ci([eb[s] - ea[s] for s in common])
+    return m, ci, len(common)
+
+
 def table_seeds(results: Path) -> str:
-    lines = ["| preset | seeds | mean error per seed (mm) | mean | sd | 95% CI of the mean | S | FPS |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| preset | seeds | mean error per seed (mm) | mean | sd | 95% CI of the mean | S | FPS | "
+             "− paper.yaml, paired by seed |", "|---|---|---|---|---|---|---|---|---|"]
     cmds = []
-    for p in _available(results):
+    found = _available(results)
+    ref = seed_runs(results, "paper") if "paper" in found else None
+    for p in found:
         s = seed_runs(results, p)
         m, sd, ci = mean_ci(s["error_mm"])
         per = ", ".join(f"{e:.2f}" for e in s["error_mm"])
+        diff = "–"
+        if ref is not None and p != "paper":
+            d, dci, n = paired_difference(ref, s)
+            diff = f"{d:+.2f} ({d - dci:+.2f} to {d + dci:+.2f}, {n} seeds)"
         lines.append(f"| `{p}.yaml` | {_seeds_text(s['seeds'])} | {per} | **{m:.2f}** | {sd:.2f} | "
-                     f"{m - ci:.2f}–{m + ci:.2f} | {100 * np.mean(s['success']):.1f}% | {np.median(s['fps']):.1f} |")
+                     f"{m - ci:.2f}–{m + ci:.2f} | {100 * np.mean(s['success']):.1f}% | {np.median(s['fps']):.1f} | "
+                     f"{diff} |")
         cmds.append(_seed_command(p, s))
     return "\n".join(lines) + "\n\n```\n" + "\n".join(cmds) + "\n```\n"
 
