@@ -4,8 +4,8 @@
 #   (refresh_every: 10; the paper does not say how often), which removes 9 of every 11 nearest-sphere
 #   tables, about half of the optimizer's time;
 # - 14 generations instead of 20.
-# It follows one frame of motion as well as paper.yaml but tracks a long sequence less well (each of the
-# two settings alone costs accuracy): docs/results.md.
+# It follows one frame of motion as well as paper.yaml, but over a long sequence it tracks worse on
+# average (docs/results.md).
 scale: 1.0
 camera: msra
 finger_init: true
