@@ -160,7 +160,7 @@ def test_point_rms_is_the_nearest_sphere_surface_distance():
         point_rms_mm(torch.zeros(5, 2), torch.tensor(c), torch.tensor(r))
 
 
-def test_track_reset_every_writes_fit_quality(tmp_path, unit_model):
+def test_track_reset_every_writes_fit_quality(tmp_path):
     """``torchhand track --reset-every 1`` on the two bundled SR305 frames: every frame starts from no pose
     (its sampled points are those of a fresh tracker's first frame, so point_rms_mm can be recomputed here
     from the written pose), and the new fields are present and in range."""
@@ -172,6 +172,11 @@ def test_track_reset_every_writes_fit_quality(tmp_path, unit_model):
     rc = main(["track", str(SR305), "--camera", "sr305", "--depth-unit", str(SR305_UNIT_MM), "--reset-every", "1",
                "--config", str(cfg), "--out", str(out), "--threads", "1"])
     assert rc == 0
+    from torchhand.tracker import TrackerConfig, sphere_table_path
+
+    # the reference model is the tracker's own: the preset's sphere table at the written scale
+    tracker_cfg = TrackerConfig.load(str(cfg))
+    model = HandModel(spheres=sphere_table_path(tracker_cfg.spheres), scale=1.0)
     lines = [json.loads(s) for s in out.read_text().splitlines()]
     assert len(lines) == 2
     files = sorted(SR305.glob("*.png"))
@@ -186,8 +191,8 @@ def test_track_reset_every_writes_fit_quality(tmp_path, unit_model):
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) * SR305_UNIT_MM
         obs = observe(raw, CAM, ObservationConfig(), torch.Generator().manual_seed(0))
         with torch.no_grad():
-            centers = unit_model(torch.tensor([line["pose"]]))[0][0].double().numpy()
-        ref = nearest_surface_rms(obs.sampled.double().numpy(), centers, unit_model.radii.double().numpy())
+            centers = model(torch.tensor([line["pose"]]))[0][0].double().numpy()
+        ref = nearest_surface_rms(obs.sampled.double().numpy(), centers, model.radii.double().numpy())
         assert abs(line["point_rms_mm"] - ref) < 0.01  # the written pose is rounded to 1e-5
     assert posed >= 1
 
