@@ -65,6 +65,10 @@ def _tracker_config(a, preset: str = "paper.yaml"):
         from dataclasses import replace
 
         cfg = replace(cfg, optim=replace(cfg.optim, compile=a.compile), forth=replace(cfg.forth, compile=a.compile))
+    if getattr(a, "segmentation", None) is not None:  # the flag overrides the preset's segmentation
+        from dataclasses import replace
+
+        cfg = replace(cfg, observation=replace(cfg.observation, segmentation=a.segmentation))
     if cfg.optim.compile:  # otherwise the first frame's progress bar stands still for a minute, unexplained
         print("torchhand: the first frame compiles the optimizer (~60-100 s the first time on a machine, ~10 s "
               "once inductor's on-disk cache holds it)", file=sys.stderr)
@@ -234,10 +238,8 @@ def cmd_track(a) -> int:
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
     from dataclasses import replace
 
-    cfg = _tracker_config(a, "default.yaml")
-    # the presets hold the paper's wristband segmentation for MSRA-style data; a depth sequence from a
-    # camera is segmented as --segmentation says
-    cfg = replace(cfg, scale=a.scale, observation=replace(cfg.observation, segmentation=a.segmentation))
+    # --segmentation defaults to geometric here: a depth sequence from a camera has no wristband gap
+    cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
     tracker = Tracker(cfg)
     out = open(a.out, "w") if a.out != "-" else sys.stdout
     writer, odir = None, None
@@ -390,6 +392,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--json", default=None)
     tr.add_argument("--plot", default=None)
     tr.add_argument("--config", default=None)
+    tr.add_argument("--segmentation", choices=["geometric", "gap"], default=None,
+                    help="override the preset's segmentation: gap = the paper's wristband gap (MSRA-style data), "
+                         "geometric = no wristband (the hand found by shape, the forearm cut at the wrist)")
     _add_bool(tr, "compile", None, _COMPILE_HELP)
     tr.add_argument("--threads", type=int, default=None)
     tr.set_defaults(func=cmd_eval_msra14)

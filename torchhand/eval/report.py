@@ -38,9 +38,11 @@ from .metrics import SUCCESS_MM
 from .single_frame import LEVEL_NAMES, PAPER_SYN
 from .table2 import PAPER_SUBJECT1, ROWS
 
-PRESETS = ("paper", "realtime", "fast", "accurate")
+PRESETS = ("default", "paper", "realtime", "fast", "accurate")
 # One line per preset for the README's table: what it changes against the paper's settings.
 PRESET_NOTES = {
+    "default": "Levenberg-Marquardt ICP steps on all 26 parameters (2 x 5 generations), elitist, "
+               "`init_from_last`, visible-skin spheres, wristband-free segmentation",
     "paper": "the paper's settings: 32 particles, 20 generations, 10 ICP steps, k = 4",
     "realtime": "paper, correspondences searched once per generation, 14 generations",
     "fast": "paper with 24 particles and 10 generations",
