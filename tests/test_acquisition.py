@@ -197,20 +197,19 @@ def test_track_reset_every_writes_fit_quality(tmp_path):
     assert posed >= 1
 
 
-def test_tracker_scales_the_reference_finger():
-    """The detector expects the tracker's hand: on the bundled open-hand SR305 frame (five fingers spread,
-    looked at) the user's fingers measure 1.2-1.33 W of the scale-1 reference, too wide for its width
-    range; at scale 1.15 all five are found (4 at scale 1)."""
-    from torchhand.detect.fingers import reference_finger
-    from torchhand.tracker import Tracker, TrackerConfig
+def test_reference_finger_at_the_users_scale_finds_the_sr305_fingers():
+    """On the bundled open-hand SR305 frame (five fingers spread, looked at) the user's fingers measure
+    1.2-1.33 W of the scale-1 reference finger, beyond the detector's width range: four are found; with
+    the reference finger scaled by 1.15 (the user's hand) all five are.  The tracker still detects with
+    the scale-1 reference (scaling it there lost the recovery after a lost frame on the synthetic clip)."""
+    from dataclasses import replace
+
+    from torchhand.detect.fingers import FingerConfig
 
     raw = cv2.imread(str(SR305 / "20210326-230536_30.png"), cv2.IMREAD_UNCHANGED).astype(np.float32) * SR305_UNIT_MM
     obs = observe(raw, CAM)
-    found = {}
-    for scale in (1.0, 1.15):
-        tracker = Tracker(TrackerConfig(scale=scale, camera="sr305"))
-        length, width = reference_finger(tracker.model)
-        assert abs(tracker.finger_config.finger_width_mm / width - 1) < 0.1
-        assert abs(tracker.finger_config.finger_length_mm / length - 1) < 0.1
-        found[scale] = len(detect_fingers(obs, tracker.finger_config))
+    base = FingerConfig()
+    found = {k: len(detect_fingers(obs, replace(base, finger_length_mm=base.finger_length_mm * k,
+                                                 finger_width_mm=base.finger_width_mm * k)))
+             for k in (1.0, 1.15)}
     assert found == {1.0: 4, 1.15: 5}

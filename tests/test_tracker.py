@@ -6,13 +6,17 @@ import torch
 
 from torchhand.eval.metrics import joint_error
 from torchhand.optim.icp_pso import OptimConfig
+from torchhand.sensing.observation import ObservationConfig
 from torchhand.synth import SceneConfig, render_frame
 from torchhand.tracker import STATUSES, Tracker, TrackerConfig
 
 # A reduced budget keeps the test fast; the protocol is the same as the paper's tracker.
-SMALL = dict(scale=1.1, spheres=None, init_from_last=False, optim=OptimConfig(particles=16, generations=8))
+# the clips are MSRA-style wristband renders: the paper's gap segmentation, as the MSRA presets use
+GAP = ObservationConfig(segmentation="gap")
+SMALL = dict(scale=1.1, spheres=None, init_from_last=False, observation=GAP, optim=OptimConfig(particles=16, generations=8))
 # the robustness test tracks 16 frames of fast motion: half the paper's generations
-MEDIUM = dict(scale=1.1, spheres=None, init_from_last=False, optim=OptimConfig(particles=32, generations=10))
+MEDIUM = dict(scale=1.1, spheres=None, init_from_last=False, observation=GAP,
+              optim=OptimConfig(particles=32, generations=10))
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +144,7 @@ def test_seeds_take_undetected_fingers_from_the_last_pose(clip):
     poses, frames = clip
     seeds = {}
     for flag in (False, True):
-        tracker = Tracker(TrackerConfig(**SMALL, init_from_last=flag))
+        tracker = Tracker(TrackerConfig(**{**SMALL, "init_from_last": flag}))
         tracker.reset(poses[6])
         # clip frame 7 (motion frame 47): three fingers found of five
         prep = tracker._prepare(frames[7], None, tracker.pose, False, torch.Generator().manual_seed(0))

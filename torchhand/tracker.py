@@ -80,10 +80,6 @@ class TrackerConfig:
     wrist_cut_mm: drop depth beyond a plane this far (scale 1) past the last pose's wrist, toward the
         forearm; None disables (then only the wristband gap separates the forearm).
     scale: global hand scale (MSRA subject 1: 1.1).  camera: "msra", "sr305" or "fx,fy,cx,cy".
-    fingers: finger detection; its reference finger (``finger_length_mm``, ``finger_width_mm``) is the
-        index finger at scale 1, and the tracker multiplies it by ``scale`` so that detection expects
-        the hand the model has (on the SR305 frames, a hand ~15% larger than scale 1: at scale 1 its
-        fingers measured 1.2-1.33 W wide and were rejected, at 1.15 the visible fingers were found).
     spheres: the sphere table, a YAML path or a file name in ``configs/hand/``; None is
         ``configs/hand/spheres.yaml``.  ``spheres_visible.yaml`` is also fitted to what a depth camera
         sees of the articulated LibHand mesh (``accurate.yaml`` uses it; ``python -m
@@ -168,8 +164,6 @@ class Tracker:
         self.optimizer = ForthOptimizer(self.model, self.config.forth) if self.config.baseline == "forth" \
             else Optimizer(self.model, self.config.optim, self.config.cost)
         self.generator = torch.Generator().manual_seed(self.config.seed)
-        f, k = self.config.fingers, self.model.scale
-        self.finger_config = replace(f, finger_length_mm=f.finger_length_mm * k, finger_width_mm=f.finger_width_mm * k)
         self.pose: torch.Tensor | None = None
         self.previous: torch.Tensor | None = None  # the pose before ``pose`` (motion prediction)
         self.lost = True
@@ -249,7 +243,7 @@ class Tracker:
             return _Prepared(obs, [], None, timings, t0)
         fingers, seeds = [], None
         if cfg.finger_init or pose is None:
-            fingers = detect_fingers(obs, self.finger_config)
+            fingers = detect_fingers(obs, cfg.fingers)
         t2 = time.perf_counter()
         timings["detect"] = (t2 - t1) * 1e3
         trusted = sum(f.confidence >= cfg.trust_min_confidence for f in fingers) >= cfg.trust_min_fingers

@@ -119,12 +119,12 @@ def run_acquisition(tracker_config: TrackerConfig, config: AcquisitionConfig | N
         else:  # detection alone, on the observation a tracker without a pose makes
             errors, statuses = [], []
             obs = observe(depth, cam, tcfg.observation, torch.Generator().manual_seed(tcfg.seed))
-            fingers = detect_fingers(obs, tracker.finger_config) if not obs.empty else []
+            fingers = detect_fingers(obs, tracker.config.fingers) if not obs.empty else []
         seconds = time.perf_counter() - t0
         tips = truth[list(TIP_JOINTS)].double().numpy()
         matched = match_tips([f.tip for f in fingers], tips, cfg.tip_mm)
         ext = [FINGERS.index(f) for f in extended_fingers(name)]
-        k = block_size(obs, tracker.finger_config) if obs is not None and not obs.empty else 0
+        k = block_size(obs, tracker.config.fingers) if obs is not None and not obs.empty else 0
         acquired = [j + 1 for j, e in enumerate(errors) if e <= cfg.success_mm]
         rec = {"frame": i, "class": name, "distance_mm": float(truth[:, 2].mean()), "block_size": k,
                "detections": len(matched), "correct": sum(m >= 0 for m in matched),
