@@ -19,7 +19,7 @@ from dataclasses import replace
 import numpy as np
 import torch
 
-PRESETS = ("paper", "realtime", "fast", "accurate")
+PRESETS = ("paper", "default", "realtime", "fast", "accurate")
 
 
 def main(argv=None) -> int:
