@@ -19,6 +19,8 @@ from dataclasses import replace
 import numpy as np
 import torch
 
+from torchhand.bench import _cpu as cpu_name
+
 PRESETS = ("paper", "default", "realtime", "fast", "accurate")
 
 
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
             opt(obs, init, torch.Generator().manual_seed(1))
             r["ms"].append((time.perf_counter() - t0) * 1e3)
     paper = np.asarray(runs["paper"]["ms"])
-    out = {"rounds": a.rounds, "threads": a.threads, "cpu": _cpu(), "torch": torch.__version__,
+    out = {"rounds": a.rounds, "threads": a.threads, "cpu": cpu_name(), "torch": torch.__version__,
            "load_average": [load0, os.getloadavg()[0]], "presets": {}}
     for name, r in runs.items():
         ms = np.asarray(r["ms"])
@@ -74,16 +76,6 @@ def main(argv=None) -> int:
         with open(a.json, "w") as f:
             json.dump(out, f, indent=1)
     return 0
-
-
-def _cpu() -> str:
-    name = "unknown processor"
-    try:
-        with open("/proc/cpuinfo") as f:
-            name = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), name)
-    except OSError:
-        pass
-    return f"{name}, {torch.backends.cpu.get_cpu_capability()}"
 
 
 if __name__ == "__main__":
