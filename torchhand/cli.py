@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -215,20 +217,35 @@ def cmd_eval_acquisition(a) -> int:
     return 0
 
 
-def cmd_track(a) -> int:
-    import cv2
-    import numpy as np
-    from tqdm import tqdm
-
+def _track_input(a):
+    """``torchhand track``'s frames: ``(frames, count, camera, source)``. ``frames`` yields ``(depth (H, W) mm,
+    extra JSONL fields)``; ``count`` is None for a RealSense stream (a live camera has no end, a recording's
+    length is known once played), ``source`` the open RealSense stream (to close) or None."""
     from .data.depth_io import read_depth_sequence
-    from .eval.fit_quality import fit_quality
+    from .data.realsense import RECORDING_SUFFIXES, is_recording, open_realsense
     from .sensing.camera import Camera
-    from .tracker import Tracker
-    from .viz.plots import overlay
 
-    if a.reset_every is not None and a.reset_every < 1:
-        raise ValueError(f"--reset-every must be >= 1 (frames), got {a.reset_every}")
-    _threads(a.threads)
+    if a.input is None and a.camera != "realsense":
+        raise ValueError("give an INPUT to track, or --camera realsense for a connected RealSense camera")
+    if a.input is None or is_recording(a.input):
+        src = open_realsense(a.input, depth_unit_mm=a.depth_unit)
+        cam = src.camera
+        if a.camera not in (None, "realsense"):
+            try:
+                cam = Camera.parse(a.camera, src.camera.width, src.camera.height)
+                if (cam.width, cam.height) != (src.camera.width, src.camera.height):
+                    raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are "
+                                     f"{src.camera.width}x{src.camera.height}")
+            except BaseException:
+                src.close()
+                raise
+        print(f"{src.source}: {cam.width}x{cam.height}, fx {cam.fx:.2f} fy {cam.fy:.2f} cx {cam.cx:.2f} "
+              f"cy {cam.cy:.2f} px, {src.depth_unit_mm:.6g} mm per count", file=sys.stderr)
+        frames = ((f.depth, {"source_frame": f.number, "timestamp_ms": round(f.timestamp_ms, 3)}) for f in src)
+        return frames, None, cam, src
+    if a.camera == "realsense":
+        raise ValueError(f"{a.input}: --camera realsense reads a connected camera (no INPUT) or a "
+                         f"{' / '.join(RECORDING_SUFFIXES)} recording")
     seq = read_depth_sequence(a.input, depth_unit_mm=a.depth_unit)
     if len(seq) == 0:
         raise SystemExit(f"{a.input}: no frames")
@@ -236,52 +253,122 @@ def cmd_track(a) -> int:
     cam = input_camera(a.input, a.camera, w, h)
     if (cam.width, cam.height) != (w, h):
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
+    return ((seq[i], {}) for i in range(len(seq))), len(seq), cam, None
+
+
+class _StopOnInterrupt:
+    """Within the block the first Ctrl-C (SIGINT) sets ``stop`` and lets the current frame finish; a second
+    one interrupts at once. Outside the main thread (no signal handlers there) Ctrl-C behaves as usual."""
+
+    def __init__(self):
+        self.stop = False
+
+    def _handle(self, signum, frame):
+        self.stop = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    def __enter__(self):
+        self._old = None
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+
+def cmd_track(a) -> int:
+    from .data.realsense import RealSenseError
+
+    try:
+        return _track(a)
+    except RealSenseError as e:  # no camera, no pyrealsense2, a stalled stream
+        print(f"torchhand: error: {e}", file=sys.stderr)
+        return 2
+
+
+def _track(a) -> int:
+    import cv2
+    import numpy as np
+    from tqdm import tqdm
+
+    from .eval.fit_quality import fit_quality
+    from .tracker import Tracker
+    from .viz.plots import overlay
+
+    if a.reset_every is not None and a.reset_every < 1:
+        raise ValueError(f"--reset-every must be >= 1 (frames), got {a.reset_every}")
+    _threads(a.threads)
+    frames, count, cam, source = _track_input(a)
+    w, h = cam.width, cam.height
     from dataclasses import replace
 
-    # --segmentation defaults to geometric here: a depth sequence from a camera has no wristband gap
-    cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
-    tracker = Tracker(cfg)
-    out = open(a.out, "w") if a.out != "-" else sys.stdout
-    writer, odir = None, None
-    if a.overlay:
-        if a.overlay.endswith(".mp4"):
-            writer = cv2.VideoWriter(a.overlay, cv2.VideoWriter_fourcc(*"mp4v"), 10, (w * 2, h * 2))
-        else:
-            odir = Path(a.overlay)
-            odir.mkdir(parents=True, exist_ok=True)
-    times = []
-    bar = tqdm(range(len(seq)), desc="track", unit="frame")
-    statuses = {}
-    for i in bar:
-        depth = seq[i]
-        if a.reset_every is not None and i % a.reset_every == 0:
-            tracker.reset(None)  # forget the pose: this frame starts from finger detection alone
-        t0 = time.perf_counter()
-        r = tracker.step(depth, cam)
-        times.append(time.perf_counter() - t0)
-        statuses[r.status] = statuses.get(r.status, 0) + 1
-        line = r.to_json(i)
-        line.update(fit_quality(tracker.model, r.pose, r.observation))
-        line["fingers"] = [{"kind": f.kind, "confidence": round(float(f.confidence), 3),
-                            "tip": [round(float(x), 2) for x in f.tip]} for f in r.fingers]
-        out.write(json.dumps(line) + "\n")
-        bar.set_postfix(fps=f"{1 / np.median(times):.1f}", status=r.status)
-        if writer is not None or odir is not None:
-            c, _ = tracker.model(r.pose[None]) if torch_finite(r.pose) else (None, None)
-            img = overlay(depth, cam, c[0].detach() if c is not None else np.zeros((0, 3)), tracker.model.radii,
-                          r.joints.detach(), r.fingers)
-            if writer is not None:
-                writer.write(img)
+    out, writer = None, None
+    times, statuses, n, skipped, last_number = [], {}, 0, 0, None
+    try:
+        # --segmentation defaults to geometric here: a depth sequence from a camera has no wristband gap
+        cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
+        tracker = Tracker(cfg)
+        out = open(a.out, "w") if a.out != "-" else sys.stdout
+        odir = None
+        if a.overlay:
+            if a.overlay.endswith(".mp4"):
+                writer = cv2.VideoWriter(a.overlay, cv2.VideoWriter_fourcc(*"mp4v"), 10, (w * 2, h * 2))
             else:
-                cv2.imwrite(str(odir / f"{i:06d}.png"), img)
-    if writer is not None:
-        writer.release()
-    if out is not sys.stdout:
-        out.close()
+                odir = Path(a.overlay)
+                odir.mkdir(parents=True, exist_ok=True)
+        bar = tqdm(total=count, desc="track", unit="frame")
+        with _StopOnInterrupt() as interrupt:
+            for i, (depth, extra) in enumerate(frames):
+                if a.reset_every is not None and i % a.reset_every == 0:
+                    tracker.reset(None)  # forget the pose: this frame starts from finger detection alone
+                t0 = time.perf_counter()
+                r = tracker.step(depth, cam)
+                times.append(time.perf_counter() - t0)
+                statuses[r.status] = statuses.get(r.status, 0) + 1
+                line = r.to_json(i)
+                line.update(extra)
+                line.update(fit_quality(tracker.model, r.pose, r.observation))
+                line["fingers"] = [{"kind": f.kind, "confidence": round(float(f.confidence), 3),
+                                    "tip": [round(float(x), 2) for x in f.tip]} for f in r.fingers]
+                out.write(json.dumps(line) + "\n")
+                out.flush()  # a stopped or killed run keeps every frame tracked so far
+                n += 1
+                postfix = dict(fps=f"{1 / np.median(times):.1f}", status=r.status)
+                if "source_frame" in extra:
+                    # frames the camera delivered while the tracker worked on the previous one
+                    if last_number is not None:
+                        skipped += max(0, extra["source_frame"] - last_number - 1)
+                    last_number = extra["source_frame"]
+                    postfix["skipped"] = skipped
+                bar.update(1)
+                bar.set_postfix(**postfix)
+                if writer is not None or odir is not None:
+                    c, _ = tracker.model(r.pose[None]) if torch_finite(r.pose) else (None, None)
+                    img = overlay(depth, cam, c[0].detach() if c is not None else np.zeros((0, 3)),
+                                  tracker.model.radii, r.joints.detach(), r.fingers)
+                    if writer is not None:
+                        writer.write(img)
+                    else:
+                        cv2.imwrite(str(odir / f"{i:06d}.png"), img)
+                if interrupt.stop:
+                    break
+        bar.close()
+    finally:
+        if source is not None:
+            source.close()
+        if writer is not None:
+            writer.release()
+        if out is not None and out is not sys.stdout:
+            out.close()
     from .allocator import allocation
 
-    print(f"{len(seq)} frames, {1 / np.median(times):.1f} FPS (median), statuses {statuses}, allocation "
-          f"{allocation()}", file=sys.stderr)
+    if n == 0 and not interrupt.stop:
+        raise SystemExit(f"{a.input}: no frames")
+    fps = f"{1 / np.median(times):.1f} FPS (median)" if times else "no FPS"
+    stopped = ", stopped by Ctrl-C" if interrupt.stop else ""
+    print(f"{n} frames{stopped}, {fps}, statuses {statuses}, allocation {allocation()}", file=sys.stderr)
     return 0
 
 
@@ -434,11 +521,15 @@ def build_parser() -> argparse.ArgumentParser:
     ac.add_argument("--threads", type=int, default=None)
     ac.set_defaults(func=cmd_eval_acquisition)
 
-    t = sub.add_parser("track", help="track a depth sequence")
-    t.add_argument("input", help="MSRA subject folder, folder of 16-bit PNGs, or .npy/.npz stack")
+    t = sub.add_parser("track", help="track a depth sequence, a RealSense recording or a RealSense camera")
+    t.add_argument("input", nargs="?", default=None,
+                   help="MSRA subject folder, folder of 16-bit PNGs, .npy/.npz stack, or a RealSense .bag/.db3 "
+                        "recording; none with --camera realsense: the connected camera, live (Ctrl-C stops)")
     t.add_argument("--camera", default=None,
-                   help="msra, sr305, primesense or fx,fy,cx,cy (default: the folder's camera.json, else msra)")
-    t.add_argument("--depth-unit", type=float, default=None, help="mm per PNG count (SR305: 0.124987)")
+                   help="msra, sr305, primesense, fx,fy,cx,cy or realsense (default: a RealSense recording's "
+                        "own, else the folder's camera.json, else msra)")
+    t.add_argument("--depth-unit", type=float, default=None,
+                   help="mm per PNG count (SR305: 0.124987); RealSense: the device's or recording's unless given")
     t.add_argument("--scale", type=float, default=1.0)
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
