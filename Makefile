@@ -35,8 +35,16 @@ wheel: $(STAMP)
 # Optional: gperftools' tcmalloc, which the tracking commands preload by themselves (a few percent more
 # frames per second than glibc tuned with torchhand's tensor cache: docs/performance.md).
 # Debian/Ubuntu; root, or sudo.
+SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 malloc:
-	$(if $(filter 0,$(shell id -u)),,sudo) apt-get install -y libtcmalloc-minimal4
+	$(SUDO) apt-get install -y libtcmalloc-minimal4
+
+# Optional: Intel RealSense support (torchhand track --camera realsense, .bag/.db3 recordings): the system's
+# libusb-1.0 when missing (Debian/Ubuntu; root, or sudo), then the realsense extra in the venv.
+realsense: $(STAMP)
+	$(BIN)/python -c "import ctypes.util as u, sys; sys.exit(u.find_library('usb-1.0') is None)" \
+	    || { $(SUDO) apt-get update && $(SUDO) apt-get install -y libusb-1.0-0; }
+	$(BIN)/python -m pip install -q -e ".[dev,realsense]"
 
 # The docs' result tables (README.md, docs/results.md) from the JSON in docs/results/, written by the
 # evaluation commands that docs/results.md lists; `make results-check` fails when a table is stale.
@@ -46,4 +54,4 @@ results: $(STAMP)
 results-check: $(STAMP)
 	$(BIN)/python -m torchhand.eval.report --check README.md docs/results.md
 
-.PHONY: install demo test test-slow bench wheel malloc results results-check
+.PHONY: install demo test test-slow bench wheel malloc realsense results results-check
