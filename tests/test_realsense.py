@@ -60,6 +60,11 @@ def test_missing_pyrealsense2_says_how_to_install(monkeypatch, tmp_path):
         open_realsense(tmp_path / "x.db3")
 
 
+def test_camera_realsense_refuses_a_png_folder(tmp_path, capsys):
+    assert main(["track", str(DATA / "sr305"), "--camera", "realsense", "--out", str(tmp_path / "p.jsonl")]) == 2
+    assert "--camera realsense reads a connected camera (no INPUT) or a .bag / .db3 recording" in capsys.readouterr().err
+
+
 @needs_rs
 def test_live_without_a_camera_is_a_clear_error(tmp_path, capsys):
     if len(rs.context().query_devices()):
@@ -79,6 +84,13 @@ def test_bad_recordings_name_the_path(tmp_path):
     (tmp_path / "frames.png").write_bytes(b"")
     with pytest.raises(DatasetError, match="frames.png: not a RealSense recording"):
         open_realsense(tmp_path / "frames.png")
+    from torchhand.data.realsense import recording_suffix, write_recording
+
+    other = ".bag" if recording_suffix() == ".db3" else ".db3"
+    with pytest.raises(ValueError, match=f"x{other}: pyrealsense2 cannot record to this file"):
+        write_recording(tmp_path / f"x{other}", [_raw(PNGS[0])], Camera.sr305(), SR305_UNIT_MM)
+    with pytest.raises(ValueError, match="frame 0 must be uint16"):
+        write_recording(tmp_path / f"x{recording_suffix()}", [_raw(PNGS[0]).astype(np.float32)], Camera.sr305(), 1.0)
     for name in ("junk.db3", "junk.bag"):
         (tmp_path / name).write_bytes(np.random.default_rng(0).bytes(4096))
         with pytest.raises(DatasetError, match=f"{name}: could not be opened as a RealSense recording"):
@@ -147,13 +159,20 @@ def test_reads_a_bag_from_librealsense_2_55():
 def test_tracking_a_recording_equals_tracking_its_pngs(recording, tiny_config, tmp_path):
     """`torchhand track recording` and `torchhand track pngs/` with the recording's intrinsics and unit,
     same config and seed: the same poses, to the JSONL's last digit."""
+    import torch
+
     with open_realsense(recording) as src:
         cam, unit = src.camera, src.depth_unit_mm
-    common = ["--config", str(tiny_config), "--scale", "1.15"]
-    assert main(["track", str(recording), "--out", str(tmp_path / "rec.jsonl"), *common]) == 0
+    # one thread: on a loaded 2-core machine two threads per process cost 2-4x the time
+    threads = torch.get_num_threads()
+    common = ["--config", str(tiny_config), "--scale", "1.15", "--threads", "1"]
     spec = ",".join(repr(v) for v in (cam.fx, cam.fy, cam.cx, cam.cy))
-    assert main(["track", str(DATA / "sr305"), "--camera", spec, "--depth-unit", repr(unit),
-                 "--out", str(tmp_path / "png.jsonl"), *common]) == 0
+    try:
+        assert main(["track", str(recording), "--out", str(tmp_path / "rec.jsonl"), *common]) == 0
+        assert main(["track", str(DATA / "sr305"), "--camera", spec, "--depth-unit", repr(unit),
+                     "--out", str(tmp_path / "png.jsonl"), *common]) == 0
+    finally:
+        torch.set_num_threads(threads)
     rec = [json.loads(l) for l in (tmp_path / "rec.jsonl").read_text().splitlines()]
     png = [json.loads(l) for l in (tmp_path / "png.jsonl").read_text().splitlines()]
     assert len(rec) == len(png) == 2
