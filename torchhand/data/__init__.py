@@ -1,5 +1,6 @@
 """Dataset and depth-image I/O. Everything returned is in mm and the OpenCV camera frame."""
 from .convention import msra_to_opencv, opencv_to_msra
+from .datasets import DATASETS, open_dataset, open_msra14
 from .depth_io import DepthSequence, clean_depth, natural_key, read_depth, read_depth_sequence
 from .msra14 import (
     MSRA14_CAMERA,
@@ -14,8 +15,13 @@ from .msra14 import (
     write_joints,
     write_subject,
 )
+from .sequence import HandSequence
 
 __all__ = [
+    "DATASETS",
+    "open_dataset",
+    "open_msra14",
+    "HandSequence",
     "msra_to_opencv",
     "opencv_to_msra",
     "DatasetError",
