@@ -163,6 +163,32 @@ def cmd_eval_msra14(a) -> int:
     return 0
 
 
+def cmd_eval_dataset(a) -> int:
+    """Track one sequence of a public dataset and report the paper's metric on the joints it shares with ours."""
+    from .data.datasets import open_dataset
+    from .eval.tracking import track_sequence
+    from .viz.plots import plot_errors
+
+    _threads(a.threads)
+    options = {"nyu": lambda: dict(kinect=a.kinect), "icvl": lambda: dict(labels=a.labels),
+               "msra15": lambda: dict(subject=a.subject, gesture=a.gesture),
+               "hands17": lambda: dict(annotation=a.annotation, images=a.images)}[a.what]()
+    seq = open_dataset(a.what, a.data_dir, **options)
+    r = track_sequence(seq, a.scale, a.method, a.finger_init, a.frames, config=_tracker_config(a, "default.yaml"),
+                       init="scratch" if a.from_scratch else "truth")
+    star = "*" if a.finger_init else ""
+    n = len(r["per_frame_error_mm"])
+    print(f"{a.what} {r['subject']} {a.method}{star}, {n} frames, first frame {r['init']}, scale {r['scale']:.3f}")
+    print(f"metric over {len(r['metric_joints'])} joints ({', '.join(r['metric_joints'])}): mean error "
+          f"{r['mean_error_mm']:.2f} mm, success {100 * r['success_rate']:.1f}% (< 10 mm), {r['fps']:.1f} FPS")
+    print("per joint (mm): " + ", ".join(f"{k} {v:.1f}" for k, v in r["per_joint_error_mm"].items()))
+    if a.plot:
+        plot_errors({f"{a.method}{star}": r["per_frame_error_mm"]}, a.plot, f"{a.what} {r['subject']} per-frame error")
+    if a.json:
+        Path(a.json).write_text(json.dumps(r, indent=1))
+    return 0
+
+
 def cmd_eval_table2(a) -> int:
     from .eval.table2 import markdown_table, run_table2
     from .viz.plots import plot_errors
@@ -398,6 +424,40 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bool(tr, "compile", None, _COMPILE_HELP)
     tr.add_argument("--threads", type=int, default=None)
     tr.set_defaults(func=cmd_eval_msra14)
+
+    for name, title in (("nyu", "NYU (Tompson et al. 2014)"), ("icvl", "ICVL (Tang et al. 2014)"),
+                        ("msra15", "MSRA-2015 (Sun et al. 2015)"), ("hands17", "HANDS 2017 / BigHand2.2M")):
+        dp = es.add_parser(name, help=f"track a {title} sequence; the paper's metric on the joints it shares "
+                                      "with ours (docs/datasets.md)")
+        dp.add_argument("data_dir", help={"nyu": "split folder with joint_data.mat and depth_K_*.png",
+                                          "icvl": "folder with the label file and Depth/ (or the label file)",
+                                          "msra15": "gesture folder (P0/1), or the root with --subject/--gesture",
+                                          "hands17": "folder with Training_Annotation.txt and images/"}[name])
+        if name == "nyu":
+            dp.add_argument("--kinect", type=int, default=1, choices=[1, 2, 3])
+        elif name == "icvl":
+            dp.add_argument("--labels", default=None, help="label file (default labels.txt or test_seq_N.txt)")
+        elif name == "msra15":
+            dp.add_argument("--subject", default=None, help="P0..P8 (with --gesture, under the dataset root)")
+            dp.add_argument("--gesture", default=None, help="1..9, I, IP, L, MP, RP, T, TIP, Y")
+        else:
+            dp.add_argument("--annotation", default=None, help="annotation file (default Training_Annotation.txt)")
+            dp.add_argument("--images", default=None, help="image folder (default images/)")
+        dp.add_argument("--frames", default=None, help="A:B or A:B:STEP (default all)")
+        dp.add_argument("--scale", type=float, default=None,
+                        help="hand-model scale (default: from the ground truth's palm size)")
+        dp.add_argument("--method", choices=["icp-pso", "icp", "pso", "forth"], default="icp-pso")
+        _add_bool(dp, "finger-init", True, "finger-based initialization")
+        dp.add_argument("--from-scratch", action="store_true",
+                        help="start the first frame from finger detection, not from the ground truth")
+        dp.add_argument("--json", default=None)
+        dp.add_argument("--plot", default=None)
+        dp.add_argument("--config", default=None, help="tracker preset YAML (default configs/default.yaml)")
+        dp.add_argument("--segmentation", choices=["geometric", "gap"], default=None,
+                        help="override the preset's segmentation (default.yaml: geometric, no wristband)")
+        _add_bool(dp, "compile", None, _COMPILE_HELP)
+        dp.add_argument("--threads", type=int, default=None)
+        dp.set_defaults(func=cmd_eval_dataset)
 
     t2 = es.add_parser("table2", help="Table 2: pso, icp, icp-pso with and without finger init on one subject")
     t2.add_argument("data_dir")

@@ -8,13 +8,18 @@ import numpy as np
 import torch
 
 from ..allocator import loaded_allocator
+from ..data.datasets import open_msra14
 from ..data.msra14 import open_subject
+from ..data.sequence import HandSequence
 from ..model.hand import HandModel
+from ..model.layout import EVAL_JOINTS, JOINT_NAMES, NUM_DOF, NUM_JOINTS
 from ..sensing.camera import Camera
 from ..synth.dataset import parse_frames
 from ..synth.motion import _palm_pose, fit_pose
 from ..tracker import Tracker, TrackerConfig
 from .metrics import joint_error, summarize
+
+PALM_JOINTS = ("wrist", "index_mcp", "middle_mcp", "ring_mcp", "little_mcp")
 
 
 def pose_from_joints(model: HandModel, joints: np.ndarray, init: torch.Tensor | None = None) -> torch.Tensor:
@@ -31,57 +36,115 @@ def pose_from_joints(model: HandModel, joints: np.ndarray, init: torch.Tensor | 
     return theta.float()
 
 
+def _tracker(scale: float, method: str, finger_init: bool, config: TrackerConfig | None) -> Tracker:
+    """A Tracker for ``method`` at hand scale ``scale`` on top of ``config`` (default TrackerConfig())."""
+    base = config or TrackerConfig()
+    if method == "forth":
+        cfg = replace(base, scale=scale, finger_init=finger_init, baseline="forth")
+    else:
+        optim = replace(base.optim, method=method, particles=None if method != base.optim.method else base.optim.particles)
+        cfg = replace(base, scale=scale, finger_init=finger_init, optim=optim, baseline=None)
+    return Tracker(cfg)
+
+
 def _subject_tracker(data_dir, subject, scale, method: str, finger_init: bool, config: TrackerConfig | None):
     """The protocols' set-up: (subject, its scale, a Tracker for ``method`` at that scale, the camera)."""
     sub = open_subject(data_dir, subject, scale)
     s = sub.scale if scale is None else scale
     if s is None:
         raise ValueError(f"{sub.name}: unknown subject scale; pass --scale")
-    base = config or TrackerConfig()
-    if method == "forth":
-        cfg = replace(base, scale=s, finger_init=finger_init, baseline="forth")
+    return sub, s, _tracker(s, method, finger_init, config), Camera(**sub.camera_params)
+
+
+def estimate_scale(seq: HandSequence, frames: int = 50) -> float:
+    """The hand-model scale that matches a sequence's palm: the ratio of the summed pairwise distances of the
+    shared rigid palm joints (wrist and the four finger MCPs) over its first ``frames`` frames (median) to the
+    model's at scale 1.  ValueError when fewer than three of those joints are shared."""
+    palm = [n for n in PALM_JOINTS if n in seq.joint_names]
+    if len(palm) < 3:
+        raise ValueError(f"{seq.path}: {seq.dataset} shares {len(palm)} of the palm joints {list(PALM_JOINTS)}, "
+                         "too few to estimate the hand scale; pass --scale")
+    cols = [seq.joint_names.index(n) for n in palm]
+    ours = HandModel(scale=1.0).joints(torch.zeros(1, NUM_DOF))[0, [JOINT_NAMES.index(n) for n in palm]]
+    ours = ours.double().numpy()
+
+    def spread(p):  # p (..., K, 3) -> (...) summed pairwise distances
+        return np.linalg.norm(p[..., :, None, :] - p[..., None, :, :], axis=-1).sum((-1, -2))
+
+    return float(np.median(spread(seq.joints[:frames][:, cols])) / spread(ours))
+
+
+def track_sequence(seq: HandSequence, scale: float | None = None, method: str = "icp-pso", finger_init: bool = True,
+                   frames: str | None = None, config: TrackerConfig | None = None, progress: bool = True,
+                   on_frame=None, init: str = "truth") -> dict:
+    """Track a labelled sequence of any dataset (``torchhand.data.open_dataset``) and score it.
+
+    The first frame starts from the ground truth (``init="truth"``: the IK pose of its joints) when the dataset
+    shares all 21 joints, else from scratch (finger detection), as ``init="scratch"`` always does.  The metric is
+    the paper's (mean 3-D error over wrist + 5 tips, success = under 10 mm) on the ones of those joints the
+    dataset shares (``metric_joints``); ``per_joint_error_mm`` is the mean error of every shared joint.
+    ``scale``: the hand-model scale; None takes the dataset's published one, else :func:`estimate_scale`.
+    ``on_frame(i, depth, camera, result, tracker)`` is called after every frame.  Returns the JSON-ready result.
+    """
+    if init not in ("truth", "scratch"):
+        raise ValueError(f"init must be 'truth' or 'scratch', got {init!r}")
+    s = scale if scale is not None else seq.scale if seq.scale is not None else estimate_scale(seq)
+    tracker = _tracker(s, method, finger_init, config)
+    cam = Camera(**seq.camera)
+    sel = parse_frames(frames, len(seq))
+    shared = list(seq.joint_indices)
+    metric = [j for j in EVAL_JOINTS if j in shared]
+    if not metric:
+        raise ValueError(f"{seq.path}: {seq.dataset} shares none of the metric's joints (wrist + 5 tips)")
+    full = seq.joints21()
+    truth = torch.tensor(full[list(sel)], dtype=torch.float32)
+    if init == "truth" and len(shared) == NUM_JOINTS:
+        tracker.reset(pose_from_joints(tracker.model, full[sel[0]]))
+        how = f"ground truth (IK onto frame {sel[0]}'s joints)"
     else:
-        optim = replace(base.optim, method=method, particles=None if method != base.optim.method else base.optim.particles)
-        cfg = replace(base, scale=s, finger_init=finger_init, optim=optim, baseline=None)
-    return sub, s, Tracker(cfg), Camera(**sub.camera_params)
+        tracker.reset(None)
+        how = "from scratch (finger detection)" + (
+            "" if init == "scratch" else f": {seq.dataset} lacks {NUM_JOINTS - len(shared)} of our joints for the IK")
+    errors, per_joint, statuses, times = [], [], [], []
+    it = bar = sel
+    if progress:
+        from tqdm import tqdm
+
+        it = bar = tqdm(sel, desc=f"track {seq.name} {method}{'*' if finger_init else ''}", unit="frame")
+    for k, i in enumerate(it):
+        t0 = time.perf_counter()
+        depth = seq.depth(i)
+        r = tracker.step(depth, cam)
+        times.append(time.perf_counter() - t0)
+        if on_frame is not None:
+            on_frame(i, depth, cam, r, tracker)
+        errors.append(float(joint_error(r.joints[None], truth[k][None], which=metric)[0]))
+        per_joint.append((r.joints[shared] - truth[k][shared]).norm(dim=-1).tolist())
+        statuses.append(r.status)
+        if progress:
+            bar.set_postfix(err=f"{errors[-1]:.1f}mm", fps=f"{1 / np.median(times):.1f}")
+    summary = summarize(errors)
+    return {
+        "dataset": seq.dataset, "subject": seq.name, "path": str(seq.path), "scale": s, "method": method,
+        "finger_init": finger_init, "init": how, "frames": [sel.start, sel.stop, sel.step],
+        "metric_joints": [JOINT_NAMES[j] for j in metric], "mean_error_mm": summary["mean_error_mm"],
+        "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
+        "per_joint_error_mm": dict(zip(seq.joint_names, np.mean(per_joint, axis=0).tolist())),
+        "fps": float(1.0 / np.median(times)), "per_frame_error_mm": errors, "status": statuses,
+        "num_threads": torch.get_num_threads(), "malloc": loaded_allocator(),
+    }
 
 
 def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None = None, method: str = "icp-pso",
                  finger_init: bool = True, frames: str | None = None, config: TrackerConfig | None = None,
                  progress: bool = True, on_frame=None) -> dict:
-    """Track an MSRA-2014 subject; returns the JSON-ready result (mean_error_mm, success_rate, fps,
-    per_frame_error_mm, statuses, ...).  ``on_frame(i, depth, camera, result, tracker)`` is called after
-    every frame (e.g. to draw overlays)."""
-    sub, s, tracker, cam = _subject_tracker(data_dir, subject, scale, method, finger_init, config)
-    sel = parse_frames(frames, len(sub))
-    truth = torch.tensor(sub.joints[list(sel)], dtype=torch.float32)
-    tracker.reset(pose_from_joints(tracker.model, sub.joints[sel[0]]))
-    errors, statuses, times = [], [], []
-    it = sel
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        it = bar = tqdm(sel, desc=f"track {sub.name} {method}{'*' if finger_init else ''}", unit="frame")
-    for k, i in enumerate(it):
-        t0 = time.perf_counter()
-        depth = sub.depth(i)
-        r = tracker.step(depth, cam)
-        times.append(time.perf_counter() - t0)
-        if on_frame is not None:
-            on_frame(i, depth, cam, r, tracker)
-        errors.append(float(joint_error(r.joints[None], truth[k][None])[0]))
-        statuses.append(r.status)
-        if bar is not None:
-            bar.set_postfix(err=f"{errors[-1]:.1f}mm", fps=f"{1 / np.median(times):.1f}")
-    summary = summarize(errors)
-    return {
-        "subject": sub.name, "scale": s, "method": method, "finger_init": finger_init,
-        "frames": [sel.start, sel.stop, sel.step], "mean_error_mm": summary["mean_error_mm"],
-        "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
-        "fps": float(1.0 / np.median(times)), "per_frame_error_mm": errors, "status": statuses,
-        "num_threads": torch.get_num_threads(), "malloc": loaded_allocator(),
-    }
+    """Track an MSRA-2014 subject (:func:`track_sequence`, the first frame from the ground truth); returns the
+    JSON-ready result (mean_error_mm, success_rate, fps, per_frame_error_mm, statuses, ...).
+    ``on_frame(i, depth, camera, result, tracker)`` is called after every frame (e.g. to draw overlays)."""
+    seq = open_msra14(data_dir, subject, scale)
+    if seq.scale is None:
+        raise ValueError(f"{seq.name}: unknown subject scale; pass --scale")
+    return track_sequence(seq, seq.scale, method, finger_init, frames, config, progress, on_frame)
 
 
 def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale: float | None = None,
@@ -102,7 +165,8 @@ def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale:
             for sd in seeds]
     per_frame = np.mean([r["per_frame_error_mm"] for r in runs], axis=0)
     means = [r["mean_error_mm"] for r in runs]
-    out = {k: v for k, v in runs[0].items() if k not in ("per_frame_error_mm", "status", "ci95_mm")}
+    out = {k: v for k, v in runs[0].items() if k not in ("per_frame_error_mm", "status", "ci95_mm",
+                                                       "per_joint_error_mm")}
     out.update({
         "mean_error_mm": float(np.mean(means)), "success_rate": float(np.mean([r["success_rate"] for r in runs])),
         "fps": float(np.median([r["fps"] for r in runs])), "per_frame_error_mm": per_frame.tolist(),
