@@ -114,7 +114,8 @@ def open_msra15(root, subject: str | None = None, gesture: str | None = None, ca
     def load(p):
         return read_msra15_bin(p, cam["width"], cam["height"])
 
-    return HandSequence("msra15", folder, cam, JOINT_NAMES, joints.copy(), paths, load)
+    return HandSequence("msra15", folder, cam, JOINT_NAMES, joints.copy(), paths, load,
+                        name=f"{folder.parent.name}/{folder.name}")
 
 
 def write_msra15(folder, depths, joints21) -> Path:
