@@ -74,6 +74,8 @@ def _load_mat(path: Path) -> dict:
         raise DatasetError(f"{path}: joint file not found")
     try:
         return scipy.io.loadmat(path)
+    except NotImplementedError as e:  # scipy reads MATLAB v4-v7.2; v7.3 is HDF5
+        raise DatasetError(f"{path}: MATLAB v7.3 (HDF5) files are not supported; save it as -v7 ({e})") from None
     except (ValueError, OSError, TypeError) as e:  # truncated or not a MATLAB file
         raise DatasetError(f"{path}: could not be read as a MATLAB file ({e})") from None
 
