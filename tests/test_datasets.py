@@ -20,7 +20,7 @@ from torchhand.data.icvl import ICVL_JOINT_MAP, write_icvl
 from torchhand.data.msra15 import MSRA15_CAMERA, read_msra15_bin, write_msra15, write_msra15_bin
 from torchhand.data.nyu import NYU_CAMERA, NYU_JOINT_MAP, write_nyu
 from torchhand.data.sequence import expand_joints
-from torchhand.eval.tracking import estimate_scale
+from torchhand.eval.tracking import scale_from_joints
 from torchhand.model.layout import JOINT_NAMES, TIP_JOINTS
 
 SCALE = 1.1
@@ -120,7 +120,7 @@ def test_round_trip_units_axes_and_joint_order(name, written, synthetic):
 @pytest.mark.parametrize("name", ["nyu", "icvl", "msra15", "hands17"])
 def test_scale_from_the_palm(name, written):
     """The renders are of the model at scale 1.1: the palm-size estimate gives it back."""
-    assert estimate_scale(open_dataset(name, written[name][0])) == pytest.approx(SCALE, rel=1e-4)
+    assert scale_from_joints(open_dataset(name, written[name][0])) == pytest.approx(SCALE, rel=1e-4)
 
 
 def test_nyu_file_axes_and_eval14(written):

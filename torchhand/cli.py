@@ -26,6 +26,19 @@ def _threads(n):
         torch.set_num_threads(n)
 
 
+def _scale(text: str):
+    """--scale: a positive number or 'auto'."""
+    if text == "auto":
+        return text
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a positive number or 'auto', got {text!r}") from None
+    if not (v > 0 and v < float("inf")):
+        raise argparse.ArgumentTypeError(f"a positive number or 'auto', got {text!r}")
+    return v
+
+
 def _int_list(text: str) -> list[int]:
     try:
         return [int(x) for x in text.split(",") if x.strip()]
@@ -282,6 +295,23 @@ def _track_input(a):
     return ((seq[i], {}) for i in range(len(seq))), len(seq), cam, None
 
 
+def _calibrate_scale(tracker, frames, cam, source):
+    """``--scale auto``: estimate the scale from the first frames (printed), then track every frame from
+    the first: returns the frames again, those read for the estimate first."""
+    import itertools
+
+    k = tracker.config.scale_estimate.frames
+    head = list(itertools.islice(frames, k))
+    print(f"torchhand: estimating the hand scale from the first {len(head)} frames", file=sys.stderr)
+    try:
+        est = tracker.calibrate_scale([d for d, _ in head], cam,
+                                      progress=lambda r, x: print(f"  round {r + 1}: {x:.3f}", file=sys.stderr))
+    except ValueError as e:
+        raise SystemExit(f"{source or 'camera'}: {e}; pass --scale") from None
+    print(f"torchhand: hand scale {tracker.model.scale:.3f} (from frames {est.frames_used[-1]})", file=sys.stderr)
+    return itertools.chain(head, frames)
+
+
 class _StopOnInterrupt:
     """Within the block the first Ctrl-C (SIGINT) sets ``stop`` and lets the current frame finish; a second
     one interrupts at once. Outside the main thread (no signal handlers there) Ctrl-C behaves as usual."""
@@ -336,6 +366,8 @@ def _track(a) -> int:
         # --segmentation defaults to geometric here: a depth sequence from a camera has no wristband gap
         cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
         tracker = Tracker(cfg)
+        if tracker.scale_pending:
+            frames = _calibrate_scale(tracker, frames, cam, a.input)
         out = open(a.out, "w") if a.out != "-" else sys.stdout
         odir = None
         if a.overlay:
@@ -493,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr = es.add_parser("msra14", help="Table 2 / Fig. 7 tracking on an MSRA-format subject")
     tr.add_argument("data_dir")
     tr.add_argument("--subject", default="Subject1")
-    tr.add_argument("--scale", type=float, default=None)
+    tr.add_argument("--scale", type=_scale, default=None, help="hand scale (default: the subject's), or auto")
     tr.add_argument("--method", choices=["icp-pso", "icp", "pso", "forth"], default="icp-pso")
     _add_bool(tr, "finger-init", True, "finger-based initialization (the * rows)")
     tr.add_argument("--frames", default=None)
@@ -531,8 +563,8 @@ def build_parser() -> argparse.ArgumentParser:
             dp.add_argument("--annotation", default=None, help="annotation file (default Training_Annotation.txt)")
             dp.add_argument("--images", default=None, help="image folder (default images/)")
         dp.add_argument("--frames", default=None, help="A:B or A:B:STEP (default all)")
-        dp.add_argument("--scale", type=float, default=None,
-                        help="hand-model scale (default: from the ground truth's palm size)")
+        dp.add_argument("--scale", type=_scale, default=None,
+                        help="hand-model scale (default: from the ground truth's palm size), or auto: from the depth")
         dp.add_argument("--method", choices=["icp-pso", "icp", "pso", "forth"], default="icp-pso")
         _add_bool(dp, "finger-init", True, "finger-based initialization")
         dp.add_argument("--from-scratch", action="store_true",
@@ -590,7 +622,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "own, else the folder's camera.json, else msra)")
     t.add_argument("--depth-unit", type=float, default=None,
                    help="mm per PNG count (SR305: 0.124987); RealSense: the device's or recording's unless given")
-    t.add_argument("--scale", type=float, default=1.0)
+    t.add_argument("--scale", type=_scale, default=1.0,
+                   help="hand scale (1.0: LibHand's hand), or auto: estimated from the first frames")
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
     t.add_argument("--reset-every", type=int, default=None, metavar="N",

@@ -63,9 +63,14 @@ _FIXED_UNITS_PER_MM = 2.0 ** 20
 _SLOT_KEYS = {t: torch.arange(1 << _KEY_BITS, dtype=t) | torch.iinfo(t).min for t in _INT_OF.values()}
 
 
+def _radii_kn(radii: torch.Tensor) -> torch.Tensor:
+    """Radii (K,) shared by every particle, or (K, N) per particle (a per-particle hand size), as (K, 1|N)."""
+    return radii[:, None] if radii.ndim == 1 else radii
+
+
 def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor,
                      fixed_point: bool | None = None) -> torch.Tensor:
-    """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) -> (S, N) long, the index of
+    """x(p), particles last: points_t (3, S), centers_t (3, K, N), radii (K,) or (K, N) -> (S, N) long, the index of
     the sphere whose surface is nearest to each point (to a relative 2^-17 in float32, or 2^-14 mm with the
     fixed-point key, where surfaces 2048 mm away or more all tie in float32: see the keys above).
     fixed_point: which key (default: fixed point on AVX-512 machines, for 512-bit compiled code).  Not
@@ -79,7 +84,7 @@ def nearest_sphere_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: tor
         raise TypeError(f"nearest_sphere needs float32 or float64 centres, got {c.dtype}")
     px, py, pz = (points_t[i][:, None, None] for i in range(3))
     d2 = (px - c[0]) ** 2 + (py - c[1]) ** 2 + (pz - c[2]) ** 2  # (S, K, N)
-    signed = d2.sqrt() - radii.to(c.dtype)[:, None]
+    signed = d2.sqrt() - _radii_kn(radii.detach().to(c.dtype))
     low = (1 << _KEY_BITS) - 1
     if _FIXED_POINT_KEYS if fixed_point is None else fixed_point:
         q = (signed.abs() * _FIXED_UNITS_PER_MM).to(itype)
@@ -99,7 +104,7 @@ def nearest_sphere(points: torch.Tensor, centers: torch.Tensor, radii: torch.Ten
 
 def point_residuals_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: torch.Tensor,
                       idx: torch.Tensor | None = None, fixed_point: bool | None = None) -> torch.Tensor:
-    """``point_residuals`` particles last: points_t (3, S), centers_t (3, K, N) -> (S, N) mm.
+    """``point_residuals`` particles last: points_t (3, S), centers_t (3, K, N), radii (K,) or (K, N) -> (S, N) mm.
     idx (S, N): given correspondences (default: the nearest spheres of these centres, ranked by the
     ``fixed_point`` key or not: ``nearest_sphere_t``)."""
     if idx is None:
@@ -109,7 +114,7 @@ def point_residuals_t(points_t: torch.Tensor, centers_t: torch.Tensor, radii: to
     d2 = ((points_t[:, :, None] - sel) ** 2).sum(0)
     # the radii by gather, not indexing: an index may be negative (Python's wrap-around), which the compiled
     # lookup then tests for per element, a gather's may not
-    rad = torch.gather(radii[:, None].expand(-1, n), 0, idx)
+    rad = torch.gather(_radii_kn(radii).expand(-1, n), 0, idx)
     return (d2.clamp_min(1e-12).sqrt() - rad).abs()
 
 
@@ -175,9 +180,10 @@ def collision_pairs(model: HandModel) -> torch.Tensor:
 
 
 def collision_residuals_t(centers_t: torch.Tensor, radii: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:
-    """``collision_residuals`` particles last: centers_t (3, K, N) -> (P, N) mm."""
+    """``collision_residuals`` particles last: centers_t (3, K, N), radii (K,) or (K, N) -> (P, N) mm."""
     gap = ((centers_t[:, pairs[:, 0]] - centers_t[:, pairs[:, 1]]) ** 2).sum(0).clamp_min(1e-9).sqrt()
-    return torch.relu((radii[pairs[:, 0]] + radii[pairs[:, 1]])[:, None] - gap)
+    r = _radii_kn(radii)
+    return torch.relu(r[pairs[:, 0]] + r[pairs[:, 1]] - gap)
 
 
 def collision_residuals(centers: torch.Tensor, radii: torch.Tensor, pairs: torch.Tensor) -> torch.Tensor:

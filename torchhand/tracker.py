@@ -2,6 +2,7 @@
 
     tracker = Tracker(TrackerConfig())               # the default preset (configs/default.yaml)
     tracker.reset(pose)                              # or let finger detection initialise
+    tracker.calibrate_scale(first_frames)            # TrackerConfig(scale="auto"): the user's hand size
     result = tracker.step(depth)                     # FrameResult: pose, joints, cost, status, timings
     for result in tracker.track(frames, pipelined=True): ...   # next frame prepared during the optimizer
 
@@ -11,6 +12,7 @@ and detection re-initialises the tracker when the hand is back.
 """
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -29,6 +31,7 @@ from .sensing.camera import Camera
 from .sensing.observation import DepthInputError, Observation, ObservationConfig, observe
 from .optim.icp_pso import OptimConfig, Optimizer
 from .optim.particles import init_particles
+from .optim.scale import ScaleConfig, ScaleEstimate, estimate_scale
 
 STATUSES = ("tracking", "reinitialized", "lost", "empty")
 # the default preset's optimizer (configs/default.yaml; tests/test_tracker.py holds the two equal)
@@ -79,7 +82,10 @@ class TrackerConfig:
         is "lost": the model does not explain the data (a good fit on our synthetic data is ~2-4 mm).
     wrist_cut_mm: drop depth beyond a plane this far (scale 1) past the last pose's wrist, toward the
         forearm; None disables (then only the wristband gap separates the forearm).
-    scale: global hand scale (MSRA subject 1: 1.1).  camera: "msra", "sr305" or "fx,fy,cx,cy".
+    scale: global hand scale (MSRA subject 1: 1.1), or "auto": estimated from the first frames
+        (``scale_estimate``, ``optim/scale.py``) by ``calibrate_scale``, which ``track`` calls on the
+        first ``scale_estimate.frames`` frames and ``step`` on its first frame.
+    camera: "msra", "sr305" or "fx,fy,cx,cy".
     spheres: the sphere table, a YAML path or a file name in ``configs/hand/``; None is
         ``configs/hand/spheres.yaml``.  ``spheres_visible.yaml`` is also fitted to what a depth camera
         sees of the articulated LibHand mesh (``accurate.yaml`` uses it; ``python -m
@@ -92,7 +98,8 @@ class TrackerConfig:
     seed: the tracker's random generator seed (same seed, same input -> same poses).
     """
 
-    scale: float = 1.0
+    scale: float | str = 1.0
+    scale_estimate: ScaleConfig = field(default_factory=ScaleConfig)
     camera: str = "msra"
     spheres: str | None = "spheres_visible.yaml"
     observation: ObservationConfig = field(default_factory=ObservationConfig)
@@ -154,19 +161,54 @@ class Tracker:
     """Model-based hand tracker (paper Sec. 3-4)."""
 
     def __init__(self, config: TrackerConfig | None = None, model: HandModel | None = None):
-        """``model`` defaults to ``HandModel(spheres=config.spheres, scale=config.scale)``; a 'fx,fy,cx,cy'
-        camera string assumes 320x240 frames, pass ``camera=`` to ``step`` for other sizes."""
+        """``model`` defaults to ``HandModel(spheres=config.spheres, scale=config.scale)`` (a given model
+        keeps its scale unless ``config.scale`` is "auto"); a 'fx,fy,cx,cy' camera string assumes 320x240
+        frames, pass ``camera=`` to ``step`` for other sizes."""
         self.config = config or TrackerConfig()
-        self.model = model or HandModel(spheres=sphere_table_path(self.config.spheres), scale=self.config.scale)
+        scale = self.config.scale
+        #: the scale estimate once ``calibrate_scale`` ran; None while a "scale: auto" tracker waits for frames
+        self.scale_estimate: ScaleEstimate | None = None
+        self.scale_pending = scale == "auto"
+        if self.scale_pending:
+            scale = self.config.scale_estimate.initial
+        elif isinstance(scale, str) or not (math.isfinite(float(scale)) and float(scale) > 0):
+            raise ValueError(f"scale must be a positive number or 'auto', got {scale!r}")
+        # a given model keeps its own scale unless the scale is to be estimated
+        self.model = (model.with_scale(float(scale)) if self.scale_pending else model) if model is not None else \
+            HandModel(spheres=sphere_table_path(self.config.spheres), scale=float(scale))
         self.camera = Camera.parse(self.config.camera, 320, 240)
         if self.config.baseline not in (None, "forth"):
             raise ValueError(f"baseline must be None or 'forth', got {self.config.baseline!r}")
-        self.optimizer = ForthOptimizer(self.model, self.config.forth) if self.config.baseline == "forth" \
-            else Optimizer(self.model, self.config.optim, self.config.cost)
+        self._build_optimizer()
         self.generator = torch.Generator().manual_seed(self.config.seed)
         self.pose: torch.Tensor | None = None
         self.previous: torch.Tensor | None = None  # the pose before ``pose`` (motion prediction)
         self.lost = True
+
+    def _build_optimizer(self) -> None:
+        self.optimizer = ForthOptimizer(self.model, self.config.forth) if self.config.baseline == "forth" \
+            else Optimizer(self.model, self.config.optim, self.config.cost)
+
+    def set_scale(self, scale: float) -> None:
+        """Track at global hand scale ``scale`` from now on (the model and optimizer are rebuilt; a
+        compiled optimizer compiles once for a new scale, so it is rounded to 0.005).  Forgets the pose."""
+        scale = round(float(scale) / 0.005) * 0.005
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale must be a positive number, got {scale!r}")
+        self.model = self.model.with_scale(scale)
+        self._build_optimizer()
+        self.scale_pending = False
+        self.reset(None)
+
+    def calibrate_scale(self, frames, camera: Camera | None = None, progress=None) -> ScaleEstimate:
+        """Estimate the hand's global scale from ``frames`` (depth maps, the first
+        ``config.scale_estimate.frames`` are used; ``optim/scale.py``) and track at it from now on.
+        ``progress(round, scale)`` after each round.  Returns the estimate (also kept as ``scale_estimate``).
+        Raises ValueError when no frame shows a hand."""
+        est = estimate_scale(self.config, frames, camera or self.camera, self.config.scale_estimate, progress, self.model)
+        self.set_scale(est.scale)
+        self.scale_estimate = est
+        return est
 
     def reset(self, pose: torch.Tensor | None = None) -> None:
         """Start over from ``pose`` (26,), or from the next frame's finger detection when None."""
@@ -186,7 +228,10 @@ class Tracker:
         return FrameResult(pose, joints, float("nan"), {}, status, timings, list(fingers), obs)
 
     def step(self, depth, camera: Camera | None = None) -> FrameResult:
-        """Track one frame. depth: (H, W) mm (numpy or torch). Returns a FrameResult."""
+        """Track one frame. depth: (H, W) mm (numpy or torch). Returns a FrameResult.  A "scale: auto"
+        tracker that has not been calibrated estimates the scale from this frame first."""
+        if self.scale_pending:
+            self._calibrate_or_wait([depth], camera)
         return self._optimize(self._prepare(depth, camera, self.pose, self.lost, self.generator))
 
     def track(self, frames, camera: Camera | None = None, pipelined: bool = False):
@@ -201,6 +246,11 @@ class Tracker:
         the thread count, so the first pipelined frame after sequential ones compiles the optimizer
         again (once per configuration).  ``benchmarks/bench_tracker.py`` times both.
         """
+        if self.scale_pending:  # the first frames calibrate the scale, then all are tracked from the first
+            frames = iter(frames)
+            head = list(itertools.islice(frames, self.config.scale_estimate.frames))
+            self._calibrate_or_wait(head, camera)
+            frames = itertools.chain(head, frames)
         if not pipelined:
             for depth in frames:
                 yield self.step(depth, camera)
@@ -224,6 +274,14 @@ class Tracker:
                     yield running.result()
         finally:
             torch.set_num_threads(threads)
+
+    def _calibrate_or_wait(self, frames, camera) -> None:
+        """``calibrate_scale``, except that frames with no hand leave the tracker waiting (still at the
+        initial scale, still pending) instead of raising: ``step`` must not raise on an empty frame."""
+        try:
+            self.calibrate_scale(frames, camera)
+        except ValueError:
+            pass
 
     def _prepare(self, depth, camera, pose, lost: bool, generator: torch.Generator) -> "_Prepared":
         """Everything before the optimizer: observation (cut from ``pose``), fingers and their seeds."""

@@ -1,8 +1,9 @@
 """The paper's tracking protocol (Table 2, Fig. 7): first frame from ground truth, then tracking."""
 from __future__ import annotations
 
+import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import torch
@@ -56,7 +57,7 @@ def _subject_tracker(data_dir, subject, scale, method: str, finger_init: bool, c
     return sub, s, _tracker(s, method, finger_init, config), Camera(**sub.camera_params)
 
 
-def estimate_scale(seq: HandSequence, frames: int = 50) -> float:
+def scale_from_joints(seq: HandSequence, frames: int = 50) -> float:
     """The hand-model scale that matches a sequence's palm: the ratio of the summed pairwise distances of the
     shared rigid palm joints (wrist and the four finger MCPs) over its first ``frames`` frames (median) to the
     model's at scale 1.  ValueError when fewer than three of those joints are shared."""
@@ -83,15 +84,22 @@ def track_sequence(seq: HandSequence, scale: float | None = None, method: str = 
     shares all 21 joints, else from scratch (finger detection), as ``init="scratch"`` always does.  The metric is
     the paper's (mean 3-D error over wrist + 5 tips, success = under 10 mm) on the ones of those joints the
     dataset shares (``metric_joints``); ``per_joint_error_mm`` is the mean error of every shared joint.
-    ``scale``: the hand-model scale; None takes the dataset's published one, else :func:`estimate_scale`.
+    ``scale``: the hand-model scale; None takes the dataset's published one, else :func:`scale_from_joints`;
+    "auto" estimates it from the first frames' depth (``optim/scale.py``, no ground truth).
     ``on_frame(i, depth, camera, result, tracker)`` is called after every frame.  Returns the JSON-ready result.
     """
     if init not in ("truth", "scratch"):
         raise ValueError(f"init must be 'truth' or 'scratch', got {init!r}")
-    s = scale if scale is not None else seq.scale if seq.scale is not None else estimate_scale(seq)
+    s = scale if scale is not None else seq.scale if seq.scale is not None else scale_from_joints(seq)
     tracker = _tracker(s, method, finger_init, config)
     cam = Camera(**seq.camera)
     sel = parse_frames(frames, len(seq))
+    estimate = None
+    if tracker.scale_pending:  # before the first frame's truth is used: the estimate sees depth only
+        estimate = tracker.calibrate_scale([seq.depth(i) for i in sel[: tracker.config.scale_estimate.frames]], cam)
+        s = tracker.model.scale
+        if progress:
+            print(f"{seq.name}: estimated hand scale {s:.3f}", file=sys.stderr)
     shared = list(seq.joint_indices)
     metric = [j for j in EVAL_JOINTS if j in shared]
     if not metric:
@@ -127,6 +135,7 @@ def track_sequence(seq: HandSequence, scale: float | None = None, method: str = 
     return {
         "dataset": seq.dataset, "subject": seq.name, "path": str(seq.path), "scale": s, "method": method,
         "finger_init": finger_init, "init": how, "frames": [sel.start, sel.stop, sel.step],
+        **({"scale_estimate": asdict(estimate)} if estimate is not None else {}),
         "metric_joints": [JOINT_NAMES[j] for j in metric], "mean_error_mm": summary["mean_error_mm"],
         "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
         "per_joint_error_mm": dict(zip(seq.joint_names, np.mean(per_joint, axis=0).tolist())),
@@ -141,10 +150,10 @@ def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None
     """Track an MSRA-2014 subject (:func:`track_sequence`, the first frame from the ground truth); returns the
     JSON-ready result (mean_error_mm, success_rate, fps, per_frame_error_mm, statuses, ...).
     ``on_frame(i, depth, camera, result, tracker)`` is called after every frame (e.g. to draw overlays)."""
-    seq = open_msra14(data_dir, subject, scale)
-    if seq.scale is None:
+    seq = open_msra14(data_dir, subject, None if scale == "auto" else scale)
+    if seq.scale is None and scale != "auto":
         raise ValueError(f"{seq.name}: unknown subject scale; pass --scale")
-    return track_sequence(seq, seq.scale, method, finger_init, frames, config, progress, on_frame)
+    return track_sequence(seq, scale if scale == "auto" else seq.scale, method, finger_init, frames, config, progress, on_frame)
 
 
 def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale: float | None = None,
