@@ -12,12 +12,12 @@ import torch
 from torchhand.cli import build_parser
 from torchhand.cost import collision_pairs, collision_residuals_t, nearest_sphere_t, point_residuals_t
 from torchhand.model.hand import HandModel
-from torchhand.optim.scale import ScaleConfig, _parabola_min, estimate_scale, silhouette_overlap
+from torchhand.optim.scale import ScaleConfig, _parabola_min, silhouette_overlap
 from torchhand.sensing.camera import Camera
 from torchhand.sensing.observation import observe
 from torchhand.synth.poses import PoseClassConfig, class_pose
 from torchhand.synth.scene import SceneConfig, render_scene
-from torchhand.tracker import Tracker, TrackerConfig
+from torchhand.tracker import Tracker, TrackerConfig, estimate_scale
 
 CAM = Camera.sr305()
 # a small eager tracker: the estimate's accuracy comes from the profile, not from the tracker's budget

@@ -31,7 +31,7 @@ from .sensing.camera import Camera
 from .sensing.observation import DepthInputError, Observation, ObservationConfig, observe
 from .optim.icp_pso import OptimConfig, Optimizer
 from .optim.particles import init_particles
-from .optim.scale import ScaleConfig, ScaleEstimate, estimate_scale
+from .optim.scale import ScaleConfig, ScaleEstimate, profile_scale
 
 STATUSES = ("tracking", "reinitialized", "lost", "empty")
 # the default preset's optimizer (configs/default.yaml; tests/test_tracker.py holds the two equal)
@@ -377,3 +377,47 @@ class Tracker:
         t = Cost(self.model, ot, self.config.cost)(pose[None])
         return ({k: float(getattr(t, k)[0]) for k in ("total", "point", "silhouette", "collision")},
                 self.model.joints(pose[None])[0])
+
+
+def estimate_scale(config: TrackerConfig, frames, camera: Camera | None = None, scale_config: ScaleConfig | None = None,
+                   progress=None, model: HandModel | None = None) -> ScaleEstimate:
+    """The hand scale of a sequence from its first frames (``optim/scale.py``): each round tracks them from
+    no pose at the last estimate (eagerly: no optimizer is compiled for a scale that is only a guess) and
+    profiles the scale around it on the round's grid.
+
+    frames: depth maps (H, W) mm, the first ``scale_config.frames`` are used.  progress(round, scale) after
+    each round.  model: the hand model to scale (default: the config's).  Raises ValueError when no frame
+    yields a pose (no hand in view)."""
+    cfg = scale_config or config.scale_estimate
+    frames = list(frames)[: cfg.frames]
+    if not frames or not cfg.grids or cfg.steps_per_frame < 1:
+        raise ValueError("the scale estimate needs at least one frame, one grid and one step per frame")
+    scale = min(max(float(cfg.initial), cfg.bounds[0]), cfg.bounds[1])
+    history, used_all, rms_all, profiles = [], [], [], []
+    base = replace(config, optim=replace(config.optim, compile=False))
+    for rnd, (half, points) in enumerate(cfg.grids):
+        tracker = Tracker(replace(base, scale=scale), model.with_scale(scale) if model is not None else None)
+        results = []
+        for depth in frames:
+            for _ in range(cfg.steps_per_frame):
+                r = tracker.step(depth, camera)
+            ok = r.status in ("tracking", "reinitialized") and r.observation is not None and not r.observation.empty
+            results.append(r if ok else None)
+        rms = [math.sqrt(r.terms["point"] / max(base.cost.point_weight, 1e-12) / r.observation.sampled.shape[0])
+               if r is not None else float("nan") for r in results]
+        finite = [x for x in rms if math.isfinite(x)]
+        if not finite:
+            raise ValueError("no hand found in the first frames: the scale cannot be estimated")
+        # the fits to trust: near the best frame's residual and, where any frame is, within max_rms_mm
+        best = min(finite)
+        limit = cfg.keep_rms_ratio * best if best > cfg.max_rms_mm else min(cfg.keep_rms_ratio * best, cfg.max_rms_mm)
+        used = [i for i, x in enumerate(rms) if math.isfinite(x) and x <= limit]
+        scale, cands, iou = profile_scale(tracker.model, [(results[i].observation, results[i].pose) for i in used],
+                                          scale, base.cost, half, points, cfg.lm_iters, cfg.bounds)
+        history.append(scale)
+        used_all.append(used)
+        rms_all.append(rms)
+        profiles.append((cands.tolist(), iou.tolist()))
+        if progress is not None:
+            progress(rnd, scale)
+    return ScaleEstimate(scale, history, used_all, rms_all, profiles)

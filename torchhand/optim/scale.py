@@ -10,14 +10,13 @@ energy: the energy does not penalise a hand that is too large, whose spheres can
 surface and inside the silhouette with bent fingers, so its minimum lies above the true scale when the
 pose was tracked at a scale too large; the drawn silhouette of a hand too large or too small overflows or
 underfills the mask either way.  Fixing the scale per particle also keeps the pose from absorbing a scale
-change along the shallow valley a joint descent over (scale, pose) follows.  Each round tracks the frames
-again at the last estimate and searches a finer grid around it, because a pose tracked at a wrong scale
-starts the refinement in a biased place.
+change along the shallow valley a joint descent over (scale, pose) follows.  ``tracker.estimate_scale``
+runs rounds (``profile_scale``): each tracks the frames again at the last estimate and searches a finer grid
+around it, because a pose tracked at a wrong scale starts the refinement in a biased place.
 """
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import torch
 
@@ -25,7 +24,7 @@ from ..cost import ObservationTensors, collision_pairs, nearest_sphere_t, residu
 from ..model.hand import HandModel
 from .icp import full_jacobian_t, lm_delta, normal_equations_t
 
-__all__ = ["ScaleConfig", "ScaleEstimate", "profile_fit", "silhouette_overlap", "estimate_scale"]
+__all__ = ["ScaleConfig", "ScaleEstimate", "profile_fit", "silhouette_overlap", "profile_scale"]
 
 
 @dataclass
@@ -157,57 +156,14 @@ def _parabola_min(x: torch.Tensor, y: torch.Tensor) -> float:
     return min(max(-b / (2 * a), x0), x2)
 
 
-def estimate_scale(tracker_config, frames, camera=None, config: ScaleConfig | None = None,
-                   progress=None, model: HandModel | None = None) -> ScaleEstimate:
-    """The hand scale of a sequence from its first frames (module docstring).
-
-    tracker_config: the ``TrackerConfig`` to track with (its scale is ignored; the rounds run eagerly so
-    that no optimizer is compiled for a scale that is only a guess).  frames: depth maps (H, W) mm, the
-    first ``config.frames`` are used.  progress(round, scale) is called after each round.  model: the
-    hand model to scale (default: the tracker config's).  Raises ValueError when no frame yields a pose
-    (no hand in view)."""
-    from ..tracker import Tracker
-
-    cfg = config or ScaleConfig()
-    frames = list(frames)[: cfg.frames]
-    if not frames or not cfg.grids:
-        raise ValueError("the scale estimate needs at least one frame and one grid")
-    lo, hi = cfg.bounds
-    scale = min(max(float(cfg.initial), lo), hi)
-    history, used_all, rms_all, profiles = [], [], [], []
-    base = replace(tracker_config, optim=replace(tracker_config.optim, compile=False))
-    for rnd, (half, points) in enumerate(cfg.grids):
-        tracker = Tracker(replace(base, scale=scale), model.with_scale(scale) if model is not None else None)
-        tracker.reset(None)
-        results = []
-        for depth in frames:
-            r = None
-            for _ in range(cfg.steps_per_frame):
-                r = tracker.step(depth, camera)
-            ok = r.status in ("tracking", "reinitialized") and r.observation is not None and not r.observation.empty
-            results.append(r if ok else None)
-        rms = [r.terms["point"] / max(base.cost.point_weight, 1e-12) / r.observation.sampled.shape[0]
-               if r is not None else float("nan") for r in results]
-        rms = [math.sqrt(x) for x in rms]
-        finite = [x for x in rms if math.isfinite(x)]
-        if not finite:
-            raise ValueError("no hand found in the first frames: the scale cannot be estimated")
-        # the fits to trust: near the best frame's residual and, where any frame is, within max_rms_mm
-        best = min(finite)
-        limit = cfg.keep_rms_ratio * best if best > cfg.max_rms_mm else min(cfg.keep_rms_ratio * best, cfg.max_rms_mm)
-        used = [i for i, x in enumerate(rms) if math.isfinite(x) and x <= limit]
-        cands = torch.linspace(max(lo, scale * (1 - half)), min(hi, scale * (1 + half)), points)
-        total_iou = torch.zeros(points)
-        for i in used:
-            ot = ObservationTensors.from_observation(results[i].observation)
-            _, poses = profile_fit(tracker.model, ot, results[i].pose, scale, cands, base.cost, cfg.lm_iters)
-            obs = results[i].observation
-            total_iou += silhouette_overlap(tracker.model, poses, cands, obs.mask, obs.camera)
-        scale = _parabola_min(cands, -total_iou)
-        history.append(scale)
-        used_all.append(used)
-        rms_all.append(rms)
-        profiles.append((cands.tolist(), (total_iou / len(used)).tolist()))
-        if progress is not None:
-            progress(rnd, scale)
-    return ScaleEstimate(scale, history, used_all, rms_all, profiles)
+def profile_scale(model: HandModel, fits: list, scale: float, cost_config, half: float, points: int,
+                  iters: int = 8, bounds: tuple = (0.65, 1.45)) -> tuple[float, torch.Tensor, torch.Tensor]:
+    """One round of the estimate: ``fits`` are (observation, pose (26,)) tracked at ``scale``; returns
+    (the best scale, candidates (points,), mean IoU per candidate) on the grid ``scale * (1 +- half)``."""
+    lo, hi = bounds
+    cands = torch.linspace(max(lo, scale * (1 - half)), min(hi, scale * (1 + half)), points)
+    total = torch.zeros(points)
+    for obs, pose in fits:
+        _, poses = profile_fit(model, ObservationTensors.from_observation(obs), pose, scale, cands, cost_config, iters)
+        total += silhouette_overlap(model, poses, cands, obs.mask, obs.camera)
+    return _parabola_min(cands, -total), cands, total / max(len(fits), 1)
