@@ -336,10 +336,11 @@ class _StopOnInterrupt:
 
 def cmd_track(a) -> int:
     from .data.realsense import RealSenseError
+    from .viz.rerun_log import RerunMissing
 
     try:
         return _track(a)
-    except RealSenseError as e:  # no camera, no pyrealsense2, a stalled stream
+    except (RealSenseError, RerunMissing) as e:  # no camera, no pyrealsense2, a stalled stream; no rerun-sdk
         print(f"torchhand: error: {e}", file=sys.stderr)
         return 2
 
@@ -360,12 +361,16 @@ def _track(a) -> int:
     w, h = cam.width, cam.height
     from dataclasses import replace
 
-    out, writer = None, None
+    out, writer, rlog = None, None, None
     times, statuses, n, skipped, last_number = [], {}, 0, 0, None
     try:
         # --segmentation defaults to geometric here: a depth sequence from a camera has no wristband gap
         cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
         tracker = Tracker(cfg)
+        if a.rerun:
+            from .viz.rerun_log import RerunLog
+
+            rlog = RerunLog(a.rerun, cam, tracker.model.sphere_names)
         if tracker.scale_pending:
             frames = _calibrate_scale(tracker, frames, cam, a.input)
         out = open(a.out, "w") if a.out != "-" else sys.stdout
@@ -402,8 +407,12 @@ def _track(a) -> int:
                     postfix["skipped"] = skipped
                 bar.update(1)
                 bar.set_postfix(**postfix)
-                if writer is not None or odir is not None:
+                c = None
+                if writer is not None or odir is not None or rlog is not None:
                     c, _ = tracker.model(r.pose[None]) if torch_finite(r.pose) else (None, None)
+                if rlog is not None:
+                    rlog.frame(i, depth, r, c[0] if c is not None else None, tracker.model.radii, line)
+                if writer is not None or odir is not None:
                     img = overlay(depth, cam, c[0].detach() if c is not None else np.zeros((0, 3)),
                                   tracker.model.radii, r.joints.detach(), r.fingers)
                     if writer is not None:
@@ -418,6 +427,8 @@ def _track(a) -> int:
             source.close()
         if writer is not None:
             writer.release()
+        if rlog is not None:
+            rlog.close()
         if out is not None and out is not sys.stdout:
             out.close()
     from .allocator import allocation
@@ -626,6 +637,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="hand scale (1.0: LibHand's hand), or auto: estimated from the first frames")
     t.add_argument("--out", default="poses.jsonl")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
+    t.add_argument("--rerun", default=None, metavar="PATH",
+                   help="also write a Rerun recording (.rrd: depth, hand points, spheres, skeleton and costs "
+                        "per frame; open with `rerun PATH`); needs pip install \"torchhand[rerun]\"")
     t.add_argument("--reset-every", type=int, default=None, metavar="N",
                    help="forget the pose every N frames (1: every frame alone, from finger detection)")
     t.add_argument("--config", default=None)
