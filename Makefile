@@ -46,6 +46,10 @@ realsense: $(STAMP)
 	    || { $(SUDO) apt-get update && $(SUDO) apt-get install -y libusb-1.0-0; }
 	$(BIN)/python -m pip install -q -e ".[dev,realsense]"
 
+# Optional: Rerun (torchhand track --rerun out.rrd, a 3D view of a tracked sequence): the rerun extra.
+rerun: $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[dev,rerun]"
+
 # The docs' result tables (README.md, docs/results.md) from the JSON in docs/results/, written by the
 # evaluation commands that docs/results.md lists; `make results-check` fails when a table is stale.
 results: $(STAMP)
@@ -54,4 +58,4 @@ results: $(STAMP)
 results-check: $(STAMP)
 	$(BIN)/python -m torchhand.eval.report --check README.md docs/results.md
 
-.PHONY: install demo test test-slow bench wheel malloc realsense results results-check
+.PHONY: install demo test test-slow bench wheel malloc realsense rerun results results-check
