@@ -174,3 +174,10 @@ def test_a_frame_without_a_pose_clears_the_hand_and_close_finalizes(tmp_path):
         assert "Clear:is_recursive" not in tracked and lost == {"frame": 1, "Clear:is_recursive": [False]}, key
     assert len(rows[ENTITIES["spheres"]][0]["Ellipsoids3D:centers"]) == 48
     assert _frames(rows[ENTITIES["sampled"]]) == [0, 1]  # the observation is still logged
+
+
+@needs_rerun
+def test_rerun_off_in_the_environment_is_an_error_not_a_missing_file(monkeypatch, tmp_path, capsys):
+    monkeypatch.setenv("RERUN", "off")  # rerun's own switch: every logging call would be ignored
+    assert main(_track_args(tmp_path, "--rerun", str(tmp_path / "out.rrd"))) == 2
+    assert "RERUN=off" in capsys.readouterr().err

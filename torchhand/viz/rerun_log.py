@@ -12,6 +12,7 @@ the scalars keep the JSONL's units (mm, mm^2 cost terms).
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -67,8 +68,10 @@ class RerunLog:
     def __init__(self, path: str | Path, camera, sphere_names, application_id: str = "torchhand"):
         rr = self._rr = _rerun()
         self.path = Path(path)
-        # default_enabled: the RERUN environment variable must not silently turn an asked-for file off
-        self.rec = rr.RecordingStream(application_id, default_enabled=True)
+        self.rec = rr.RecordingStream(application_id)
+        if not rr.is_enabled(recording=self.rec):  # RERUN=off would drop every call, and write no file
+            raise ValueError(f"{self.path}: the environment variable RERUN={os.environ.get('RERUN')} turns "
+                             "rerun's logging off; unset it to write the recording")
         self.rec.save(self.path)
         self._closed = False
         self._colors = np.array([_PART_RGB[n.split("_")[0]] for n in sphere_names], np.uint8)
