@@ -8,7 +8,7 @@
 Open it with ``rerun out.rrd``.  The file is written as the frames come (nothing opens a window or a port)
 and finalized by ``close``.  Entity paths are in ``ENTITIES``; 3D positions are in metres in the camera
 frame (x right, y down, z forward), so the viewer's grid and the depth image's back-projection agree;
-the scalars keep the JSONL's units (mm, mm^2 cost terms).
+the scalars are the JSONL's numbers.
 """
 from __future__ import annotations
 
