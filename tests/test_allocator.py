@@ -137,8 +137,8 @@ def test_only_tracking_commands_reexecute(monkeypatch):
     monkeypatch.setattr(sys, "argv", ["torchhand", "track", "--help"])
     with pytest.raises(SystemExit):
         main()
-    with pytest.raises(SystemExit):  # called with argv (tests, notebooks): never re-executes
-        main(["track"])
+    # called with argv (tests, notebooks): never re-executes; no INPUT and no --camera realsense: an error
+    assert main(["track"]) == 2
     assert calls == [["torchhand", "track", "frames.npy"]]
 
 
