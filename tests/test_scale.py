@@ -112,3 +112,13 @@ def test_bad_scales_are_refused():
         parser.parse_args(["track", "x", "--scale", "nan"])
     assert parser.parse_args(["track", "x", "--scale", "auto"]).scale == "auto"
     assert parser.parse_args(["track", "x", "--scale", "1.2"]).scale == 1.2
+
+
+def test_no_hand_is_a_clear_error():
+    """Frames without a hand: the estimate says so (a ValueError the CLI prints), it does not guess."""
+    from torchhand.tracker import NoHandForScale
+
+    with pytest.raises(NoHandForScale, match="no hand"):
+        estimate_scale(SMALL, [np.zeros((480, 640), np.float32)] * 2, CAM, QUICK)
+    with pytest.raises(ValueError, match="at least one frame"):
+        estimate_scale(SMALL, [], CAM, QUICK)

@@ -34,6 +34,12 @@ from .optim.particles import init_particles
 from .optim.scale import ScaleConfig, ScaleEstimate, profile_scale
 
 STATUSES = ("tracking", "reinitialized", "lost", "empty")
+
+
+class NoHandForScale(ValueError):
+    """The frames given to the scale estimate show no hand the tracker can fit."""
+
+
 # the default preset's optimizer (configs/default.yaml; tests/test_tracker.py holds the two equal)
 DEFAULT_OPTIM = OptimConfig(step="lm", particles=32, generations=5, icp_steps=2, clusters=4, elitist=True, compile=True)
 
@@ -204,7 +210,7 @@ class Tracker:
         """Estimate the hand's global scale from ``frames`` (depth maps, the first
         ``config.scale_estimate.frames`` are used; ``optim/scale.py``) and track at it from now on.
         ``progress(round, scale)`` after each round.  Returns the estimate (also kept as ``scale_estimate``).
-        Raises ValueError when no frame shows a hand."""
+        Raises NoHandForScale (a ValueError) when no frame shows a hand."""
         est = estimate_scale(self.config, frames, camera or self.camera, self.config.scale_estimate, progress, self.model)
         self.set_scale(est.scale)
         self.scale_estimate = est
@@ -280,7 +286,7 @@ class Tracker:
         initial scale, still pending) instead of raising: ``step`` must not raise on an empty frame."""
         try:
             self.calibrate_scale(frames, camera)
-        except ValueError:
+        except NoHandForScale:
             pass
 
     def _prepare(self, depth, camera, pose, lost: bool, generator: torch.Generator) -> "_Prepared":
@@ -386,8 +392,8 @@ def estimate_scale(config: TrackerConfig, frames, camera: Camera | None = None, 
     profiles the scale around it on the round's grid.
 
     frames: depth maps (H, W) mm, the first ``scale_config.frames`` are used.  progress(round, scale) after
-    each round.  model: the hand model to scale (default: the config's).  Raises ValueError when no frame
-    yields a pose (no hand in view)."""
+    each round.  model: the hand model to scale (default: the config's).  Raises NoHandForScale (a
+    ValueError) when no frame yields a pose (no hand in view)."""
     cfg = scale_config or config.scale_estimate
     frames = list(frames)[: cfg.frames]
     if not frames or not cfg.grids or cfg.steps_per_frame < 1:
@@ -407,7 +413,7 @@ def estimate_scale(config: TrackerConfig, frames, camera: Camera | None = None, 
                if r is not None else float("nan") for r in results]
         finite = [x for x in rms if math.isfinite(x)]
         if not finite:
-            raise ValueError("no hand found in the first frames: the scale cannot be estimated")
+            raise NoHandForScale("no hand found in the first frames: the scale cannot be estimated")
         # the fits to trust: near the best frame's residual and, where any frame is, within max_rms_mm
         best = min(finite)
         limit = cfg.keep_rms_ratio * best if best > cfg.max_rms_mm else min(cfg.keep_rms_ratio * best, cfg.max_rms_mm)
