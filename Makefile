@@ -50,6 +50,10 @@ realsense: $(STAMP)
 rerun: $(STAMP)
 	$(BIN)/python -m pip install -q -e ".[dev,rerun]"
 
+# Optional: Ray (torchhand eval ... --workers N / --ray-address, evaluation runs spread over processes or a cluster).
+ray: $(STAMP)
+	$(BIN)/python -m pip install -q -e ".[dev,ray]"
+
 # The docs' result tables (README.md, docs/results.md) from the JSON in docs/results/, written by the
 # evaluation commands that docs/results.md lists; `make results-check` fails when a table is stale.
 results: $(STAMP)
@@ -58,4 +62,4 @@ results: $(STAMP)
 results-check: $(STAMP)
 	$(BIN)/python -m torchhand.eval.report --check README.md docs/results.md
 
-.PHONY: install demo test test-slow bench wheel malloc realsense rerun results results-check
+.PHONY: install demo test test-slow bench wheel malloc realsense rerun ray results results-check

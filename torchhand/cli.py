@@ -46,6 +46,35 @@ def _int_list(text: str) -> list[int]:
         raise ValueError(f"expected comma-separated integers, got {text!r}") from None
 
 
+def _seed_list(text: str) -> list[int]:
+    """--seeds: comma-separated integers, or A:B for A, A+1, ..., B-1."""
+    if ":" in text:
+        try:
+            a, b = (int(x) for x in text.split(":"))
+        except ValueError:
+            raise ValueError(f"--seeds: expected A:B or comma-separated integers, got {text!r}") from None
+        if b <= a:
+            raise ValueError(f"--seeds {text}: empty range")
+        return list(range(a, b))
+    return _int_list(text)
+
+
+def _workers(a) -> dict:
+    """--workers / --ray-address as run_all's keywords."""
+    if a.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {a.workers}")
+    return dict(workers=a.workers, address=a.ray_address)
+
+
+def _add_workers(p) -> None:
+    p.add_argument("--workers", type=int, default=1,
+                   help="run the independent runs as this many Ray tasks at once, one thread each (a local Ray "
+                        "instance; pip install 'torchhand[ray]'); the numbers equal a serial run at --threads 1")
+    p.add_argument("--ray-address", default=None,
+                   help="submit the runs to this existing Ray cluster (e.g. ray://head:10001, or auto) "
+                        "instead of a local instance (docs/sweeps.md)")
+
+
 def cmd_demo(a) -> int:
     """Render a short clip of the paper's subject-1 motion with the LibHand mesh, track it, report."""
     from .eval.tracking import run_tracking
@@ -150,6 +179,8 @@ def cmd_eval_msra14(a) -> int:
 
     _threads(a.threads)
     star = "*" if a.finger_init else ""
+    if (a.workers > 1 or a.ray_address) and not a.seeds:
+        raise ValueError("--workers/--ray-address spread the runs of --seeds; give --seeds")
     if a.protocol == "one-frame":
         if a.seeds or a.method == "forth":
             raise ValueError("--protocol one-frame takes neither --seeds (it has no memory to be chaotic) "
@@ -163,8 +194,8 @@ def cmd_eval_msra14(a) -> int:
     elif a.seeds:
         from .eval.tracking import run_tracking_seeds
 
-        r = run_tracking_seeds(a.data_dir, _int_list(a.seeds), a.subject, a.scale, a.method, a.finger_init, a.frames,
-                               config=_tracker_config(a))
+        r = run_tracking_seeds(a.data_dir, _seed_list(a.seeds), a.subject, a.scale, a.method, a.finger_init, a.frames,
+                               config=_tracker_config(a), **_workers(a))
         print(f"{r['subject']} {a.method}{star}, seeds {r['seeds']}: mean error per seed "
               + ", ".join(f"{e:.2f}" for e in r["seed_mean_error_mm"]) + f" mm (sd {r['seed_sd_mm']:.2f})")
     else:
@@ -210,7 +241,7 @@ def cmd_eval_table2(a) -> int:
 
     _threads(a.threads)
     methods = [m.strip() for m in a.methods.split(",") if m.strip()]
-    runs = run_table2(a.data_dir, a.subject, a.scale, a.frames, methods, config=_tracker_config(a))
+    runs = run_table2(a.data_dir, a.subject, a.scale, a.frames, methods, config=_tracker_config(a), **_workers(a))
     table = markdown_table(runs)
     print(table)
     if a.plot:
@@ -541,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bool(tr, "finger-init", True, "finger-based initialization (the * rows)")
     tr.add_argument("--frames", default=None)
     tr.add_argument("--seeds", default=None,
-                    help="comma-separated tracker seeds: run once per seed and average (tracking is chaotic)")
+                    help="tracker seeds, comma-separated or A:B: run once per seed and average (tracking is chaotic)")
     tr.add_argument("--protocol", choices=["track", "one-frame"], default="track",
                     help="track: the paper's (first frame from ground truth, then tracking); one-frame: every "
                          "frame from the previous frame's ground truth, no memory, so no chaos between runs")
@@ -553,6 +584,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "geometric = no wristband (the hand found by shape, the forearm cut at the wrist)")
     _add_bool(tr, "compile", None, _COMPILE_HELP)
     tr.add_argument("--threads", type=int, default=None)
+    _add_workers(tr)
     tr.set_defaults(func=cmd_eval_msra14)
 
     for name, title in (("nyu", "NYU (Tompson et al. 2014)"), ("icvl", "ICVL (Tang et al. 2014)"),
@@ -600,6 +632,7 @@ def build_parser() -> argparse.ArgumentParser:
     t2.add_argument("--config", default=None)
     _add_bool(t2, "compile", None, _COMPILE_HELP)
     t2.add_argument("--threads", type=int, default=None)
+    _add_workers(t2)
     t2.set_defaults(func=cmd_eval_table2)
 
     ac = es.add_parser("acquisition", help="acquisition from scratch and finger detection by pose class on "

@@ -1,7 +1,7 @@
 """Table 2 of the paper on MSRA-format subjects: every method with and without finger initialization."""
 from __future__ import annotations
 
-from .tracking import run_tracking
+from .sweep import run_all
 
 # Paper Table 2, subject 1 (real depth), mean error mm.
 PAPER_SUBJECT1 = {"forth": 35.4, "forth*": 19.8, "pso": 29.3, "pso*": 20.3, "icp": 29.9, "icp*": 19.3,
@@ -10,14 +10,13 @@ ROWS = ("pso", "icp", "icp-pso")
 
 
 def run_table2(data_dir, subject: str = "Subject1", scale: float | None = None, frames: str | None = None,
-               methods=ROWS, config=None, progress: bool = True) -> dict:
-    """{row: result} with rows like "icp-pso" and "icp-pso*" (finger init), each a run_tracking result."""
-    out = {}
-    for m in methods:
-        for fi in (False, True):
-            out[m + ("*" if fi else "")] = run_tracking(data_dir, subject, scale, m, fi, frames, config=config,
-                                                        progress=progress)
-    return out
+               methods=ROWS, config=None, progress: bool = True, workers: int = 1, address: str | None = None) -> dict:
+    """{row: result} with rows like "icp-pso" and "icp-pso*" (finger init), each a run_tracking result;
+    ``workers``/``address``: the rows as Ray tasks (:func:`torchhand.eval.sweep.run_all`)."""
+    rows = [(m, fi) for m in methods for fi in (False, True)]
+    runs = run_all([dict(data_dir=data_dir, subject=subject, scale=scale, method=m, finger_init=fi, frames=frames,
+                         config=config) for m, fi in rows], workers, address, progress)
+    return {m + ("*" if fi else ""): r for (m, fi), r in zip(rows, runs)}
 
 
 def markdown_table(runs: dict, paper: dict = PAPER_SUBJECT1) -> str:

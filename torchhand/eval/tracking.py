@@ -158,8 +158,10 @@ def run_tracking(data_dir, subject: str | None = "Subject1", scale: float | None
 
 def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale: float | None = None,
                        method: str = "icp-pso", finger_init: bool = True, frames: str | None = None,
-                       config: TrackerConfig | None = None, progress: bool = True) -> dict:
-    """``run_tracking`` once per tracker seed (the seed drives the particles and the point sampling).
+                       config: TrackerConfig | None = None, progress: bool = True, workers: int = 1,
+                       address: str | None = None) -> dict:
+    """``run_tracking`` once per tracker seed (the seed drives the particles and the point sampling);
+    ``workers``/``address``: the runs as Ray tasks (:func:`torchhand.eval.sweep.run_all`).
 
     A tracker is chaotic: one lost frame changes every later one, so two seeds of the same configuration
     differ by several mm over 200 frames (docs/results.md).  Comparing configurations needs several seeds.
@@ -170,8 +172,10 @@ def run_tracking_seeds(data_dir, seeds, subject: str | None = "Subject1", scale:
     if not seeds:
         raise ValueError("give at least one seed")
     base = config or TrackerConfig()
-    runs = [run_tracking(data_dir, subject, scale, method, finger_init, frames, replace(base, seed=sd), progress)
-            for sd in seeds]
+    from .sweep import run_all
+
+    runs = run_all([dict(data_dir=data_dir, subject=subject, scale=scale, method=method, finger_init=finger_init,
+                         frames=frames, config=replace(base, seed=sd)) for sd in seeds], workers, address, progress)
     per_frame = np.mean([r["per_frame_error_mm"] for r in runs], axis=0)
     means = [r["mean_error_mm"] for r in runs]
     out = {k: v for k, v in runs[0].items() if k not in ("per_frame_error_mm", "status", "ci95_mm",
