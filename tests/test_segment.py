@@ -14,7 +14,7 @@ import torch
 
 from torchhand.sensing.camera import Camera
 from torchhand.sensing.observation import DepthInputError, ObservationConfig, observe
-from torchhand.sensing.segment import segment_hand
+from torchhand.sensing.segment import SegmentConfig, segment_hand
 
 DATA = Path(__file__).parent / "data"
 SR305_UNIT_MM = 0.124987
@@ -138,3 +138,28 @@ def test_the_trackers_wrist_plane_refines_but_cannot_erase_the_hand():
     assert 0.05 < 1 - refined.sum() / base.sum() < 0.3  # the lowest ~15 % of the hand's points went
     everything = (np.array([0.0, 0.0, 1.0], np.float32), np.array([0.0, 0.0, 100.0], np.float32))
     assert torch.equal(observe(depth, cam, cut=everything).mask, base)
+
+
+def test_fingers_cut_off_by_the_projector_shadow_stay_with_the_hand(tmp_path):
+    """Subject-1 frames 9 and 10 as an SR305 sees them (camera scene, structured-light noise): fingers in
+    front of the palm leave a band of missing depth (the projector's shadow, the dropouts along the
+    step) that cuts them off from it.  Bridging missing depth up to 15 mm keeps them: recall >= 0.93,
+    precision >= 0.97 against the renderer's hand mask (measured 0.96-0.99 / 1.00); without bridging
+    one of the two frames loses over 15 % of the hand (measured recall 0.74-0.82)."""
+    from torchhand.data import open_subject
+    from torchhand.eval.segmentation import precision_recall
+    from torchhand.synth.dataset import synthesize_subject
+
+    synthesize_subject(tmp_path, frames="9:11", scale=1.1, scene="camera", progress=False)
+    sub = open_subject(tmp_path, "Subject1")
+    cam = Camera(**sub.camera_params)
+    recall = {}
+    for bridge in (0.0, SegmentConfig().bridge_mm):
+        for i in range(len(sub)):
+            truth = cv2.imread(str(tmp_path / "Subject1" / f"{i:06d}_handmask.png"), cv2.IMREAD_UNCHANGED) > 0
+            r = segment_hand(sub.depth(i), cam, SegmentConfig(bridge_mm=bridge))
+            tp, pred, true = precision_recall(r.mask, truth)
+            recall[bridge, i] = tp / true
+            if bridge > 0:
+                assert tp / pred >= 0.97 and tp / true >= 0.93, (i, tp / pred, tp / true)
+    assert min(recall[0.0, i] for i in range(len(sub))) < 0.85

@@ -43,6 +43,9 @@ class SegmentConfig:
     edge_px: a depth step larger than this many working pixels' width (at the pixel's depth) separates
         two surfaces (tan 83 deg ~ 8: steeper surfaces than that are rare on a hand and its arm).
     edge_min_mm: the smallest step that separates (sensor quantisation near the camera).
+    bridge_mm: pieces of the hand that missing depth at most this wide (mm at the hand's depth) separates
+        are joined: a structured-light camera's shadow beside a nearer finger is baseline x step / depth
+        wide (SR305: 85 mm x 50 mm / 300 mm ~ 14 mm), and dropouts line every depth step.
     min_region_mm2: regions smaller than this (mm^2 of surface facing the camera) are noise.
     max_candidates: regions examined, nearest first.
     tip_region_mm: points within this 3-D distance of the tip give the arm axis (hand + distal forearm).
@@ -74,6 +77,7 @@ class SegmentConfig:
     work_width_px: int = 320
     edge_px: float = 8.0
     edge_min_mm: float = 10.0
+    bridge_mm: float = 15.0
     min_region_mm2: float = 1500.0
     max_candidates: int = 6
     tip_region_mm: float = 300.0
@@ -351,23 +355,40 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     # the nearest part, unless an armed one lies within arm_margin_mm behind it (a nearer object beside
     # a hand); among those, a palm seen from the front first
     near0 = found[0][0]["near_mm"]
-    armed = [f for f in found if f[2] and f[0]["near_mm"] <= near0 + cfg.arm_margin_mm]
-    pool = armed or [found[0]]
+    attached = [f for f in found if f[2] and f[0]["near_mm"] <= near0 + cfg.arm_margin_mm]
+    pool = attached or [found[0]]
     r, (x, y), is_armed = min(pool, key=lambda f: (f[0]["radius_mm"] < cfg.facing_radius_mm, f[0]["near_mm"]))
-    best = (None, (x, y), r, is_armed)
-    _, (x, y), r, armed = best
-    h, w = r["keep"].shape
-    keep = np.zeros(dw.shape, bool)
-    keep[y:y + h, x:x + w] = r["keep"]
+    armed = is_armed
+    keep = _place(r["keep"], (x, y), dw.shape)
+    palm, palm_mm, radius, cut = (r["palm"][0] + x, r["palm"][1] + y), r["palm_mm"], r["radius_mm"], r["cut"]
+    # other hand-shaped parts across a line of missing depth (the shadow or dropout beside fingers in
+    # front of the palm splits one hand into fingers and palm-with-arm) in an overlapping depth range:
+    # the same hand; the widest part holds the palm, a cut one the wrist plane
+    missing = dw <= 0
+    steps = int(np.ceil(cfg.bridge_mm * fx / r["near_mm"]))
+    grown = _grow_across_missing(keep, missing, steps)
+    for o, xy, o_armed in found:
+        other = _place(o["keep"], xy, dw.shape)
+        if o is r or not (grown & other).any() or o["area_mm2"] > 1.5 * r["area_mm2"]:
+            continue
+        if not (o["near_mm"] <= r["far_mm"] + 30.0 and o["far_mm"] >= r["near_mm"] - 100.0):
+            continue
+        keep |= other
+        armed = armed or o_armed
+        if o["radius_mm"] > radius:
+            palm, palm_mm, radius = (o["palm"][0] + xy[0], o["palm"][1] + xy[1]), o["palm_mm"], o["radius_mm"]
+        if cut is None:
+            cut = o["cut"]
     # parts of the hand a depth step split from it (a finger pointing at the camera, fingers curled in
     # front of the palm, the palm's other half): regions inside the hand's box, or touching the hand,
     # in its depth range, not larger than it and not solid like a ball or a box
     area = r["area_mm2"]
     for _ in range(2):  # a piece may touch the hand only through another piece
         ys, xs = np.nonzero(keep)
-        x0, x1, y0, y1 = max(xs.min() - 2, 0), xs.max() + 3, max(ys.min() - 2, 0), ys.max() + 3
-        sub, dsub, ksub = labels[y0:y1, x0:x1], dw[y0:y1, x0:x1], keep[y0:y1, x0:x1]
-        touching = set(np.unique(sub[(cv2.dilate(ksub.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0) & ~ksub]))
+        m = steps + 2
+        x0, x1, y0, y1 = max(xs.min() - m, 0), xs.max() + m + 1, max(ys.min() - m, 0), ys.max() + m + 1
+        sub, ksub = labels[y0:y1, x0:x1], keep[y0:y1, x0:x1]
+        touching = set(np.unique(sub[_grow_across_missing(ksub, missing[y0:y1, x0:x1], steps) & ~ksub]))
         ids, counts = np.unique(sub[~ksub], return_counts=True)
         added = False
         for j, cnt in zip(ids, counts):
@@ -385,11 +406,9 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
             added = True
         if not added:
             break
-    cut = None
-    if r["cut"] is not None:
-        nrm, pt = r["cut"]
+    if cut is not None:
         # the crop's points were in the crop's grid; the plane is the same in the camera frame
-        cut = (nrm, pt)
+        nrm, pt = cut
         vs, us = np.nonzero(keep)
         P = _points(us.astype(np.float64), vs.astype(np.float64), dw[vs, us].astype(np.float64), intr)
         bad = (P - pt) @ nrm > 0
@@ -399,8 +418,20 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     if len(vs) == 0:
         return "hand region vanished at full resolution"
     box = (int(us.min()), int(vs.min()), int(us.max()) + 1, int(vs.max()) + 1)
-    pu, pv = r["palm"]
-    return HandRegion(full, box, ((pu + x) * k, (pv + y) * k), r["palm_mm"], r["radius_mm"], cut, armed)
+    return HandRegion(full, box, (palm[0] * k, palm[1] * k), palm_mm, radius, cut, armed)
+
+
+def _grow_across_missing(mask: np.ndarray, missing: np.ndarray, steps: int) -> np.ndarray:
+    """``mask`` (h, w) bool grown by up to ``steps`` pixels through ``missing`` pixels (no depth), then by
+    two more pixels into anything: what touches the mask across a gap of missing depth."""
+    k3 = np.ones((3, 3), np.uint8)
+    cur, free = mask.astype(np.uint8), missing.astype(np.uint8)
+    for _ in range(steps):
+        nxt = cv2.dilate(cur, k3) & (free | cur)
+        if np.array_equal(nxt, cur):
+            break
+        cur = nxt
+    return cv2.dilate(cur, np.ones((5, 5), np.uint8)) > 0
 
 
 def _place(m: np.ndarray, xy, shape) -> np.ndarray:
