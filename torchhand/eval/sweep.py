@@ -49,7 +49,8 @@ def _run_ray(runs: list[dict], workers: int, address: str | None, progress: bool
         import ray
     except ImportError:
         raise ImportError("--workers/--ray-address need Ray: pip install 'torchhand[ray]'") from None
-    cache = os.environ.get("TORCHINDUCTOR_CACHE_DIR") or os.path.join(tempfile.gettempdir(), f"torchinductor_{getuser()}")
+    cache = (os.environ.get("TORCHINDUCTOR_CACHE_DIR")
+             or os.path.join(tempfile.gettempdir(), f"torchinductor_{getuser()}"))
     env = {"TORCHINDUCTOR_CACHE_DIR": cache, "OMP_NUM_THREADS": "1"}
     started = not ray.is_initialized()
     if started:

@@ -43,9 +43,11 @@ class SegmentConfig:
     edge_px: a depth step larger than this many working pixels' width (at the pixel's depth) separates
         two surfaces (tan 83 deg ~ 8: steeper surfaces than that are rare on a hand and its arm).
     edge_min_mm: the smallest step that separates (sensor quantisation near the camera).
-    bridge_mm: pieces of the hand that missing depth at most this wide (mm at the hand's depth) separates
-        are joined: a structured-light camera's shadow beside a nearer finger is baseline x step / depth
-        wide (SR305: 85 mm x 50 mm / 300 mm ~ 14 mm), and dropouts line every depth step.
+    bridge_mm, bridge_step_mm: pieces of the hand that missing depth at most bridge_mm wide (at the
+        hand's nearest depth) separates are joined when the two sides of the gap differ in depth by more
+        than bridge_step_mm: a structured-light camera's shadow beside a nearer finger is baseline x step
+        / depth wide (SR305: 85 mm x 50 mm / 300 mm ~ 14 mm) and dropouts line every depth step, while a
+        gap between two surfaces at one depth is a wristband or an occluder's, which separates.
     min_region_mm2: regions smaller than this (mm^2 of surface facing the camera) are noise.
     max_candidates: regions examined, nearest first.
     tip_region_mm: points within this 3-D distance of the tip give the arm axis (hand + distal forearm).
@@ -78,6 +80,7 @@ class SegmentConfig:
     edge_px: float = 8.0
     edge_min_mm: float = 10.0
     bridge_mm: float = 15.0
+    bridge_step_mm: float = 10.0
     min_region_mm2: float = 1500.0
     max_candidates: int = 6
     tip_region_mm: float = 300.0
@@ -361,15 +364,17 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
     armed = is_armed
     keep = _place(r["keep"], (x, y), dw.shape)
     palm, palm_mm, radius, cut = (r["palm"][0] + x, r["palm"][1] + y), r["palm_mm"], r["radius_mm"], r["cut"]
-    # other hand-shaped parts across a line of missing depth (the shadow or dropout beside fingers in
-    # front of the palm splits one hand into fingers and palm-with-arm) in an overlapping depth range:
-    # the same hand; the widest part holds the palm, a cut one the wrist plane
+    # another hand-shaped part cut from its arm, across a depth step's missing depth (the shadow or
+    # dropouts beside fingers in front of the palm split one hand into fingers and palm-with-arm), in an
+    # overlapping depth range: the same hand; the widest part holds the palm, a cut one the wrist plane.
+    # A part neither cut nor nearer (the forearm past a wristband, turned away) is not the hand's.
     missing = dw <= 0
     steps = int(np.ceil(cfg.bridge_mm * fx / r["near_mm"]))
-    grown = _grow_across_missing(keep, missing, steps)
     for o, xy, o_armed in found:
         other = _place(o["keep"], xy, dw.shape)
-        if o is r or not (grown & other).any() or o["area_mm2"] > 1.5 * r["area_mm2"]:
+        if o is r or (o["cut"] is None and o["near_mm"] >= r["near_mm"]) or o["area_mm2"] > 1.5 * r["area_mm2"]:
+            continue
+        if not (_touches(keep, other) or _across_a_step(keep, other, dw, missing, steps, cfg.bridge_step_mm)):
             continue
         if not (o["near_mm"] <= r["far_mm"] + 30.0 and o["far_mm"] >= r["near_mm"] - 100.0):
             continue
@@ -387,8 +392,11 @@ def segment_hand(d: np.ndarray, camera: Camera, cfg: SegmentConfig | None = None
         ys, xs = np.nonzero(keep)
         m = steps + 2
         x0, x1, y0, y1 = max(xs.min() - m, 0), xs.max() + m + 1, max(ys.min() - m, 0), ys.max() + m + 1
-        sub, ksub = labels[y0:y1, x0:x1], keep[y0:y1, x0:x1]
-        touching = set(np.unique(sub[_grow_across_missing(ksub, missing[y0:y1, x0:x1], steps) & ~ksub]))
+        sub, ksub, dsub, msub = labels[y0:y1, x0:x1], keep[y0:y1, x0:x1], dw[y0:y1, x0:x1], missing[y0:y1, x0:x1]
+        touching = set(np.unique(sub[(cv2.dilate(ksub.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0) & ~ksub]))
+        touching |= {j for j in np.unique(sub[_grow_across_missing(ksub, msub, steps) & ~ksub])
+                     if j and j not in touching
+                     and _across_a_step(ksub, sub == j, dsub, msub, steps, cfg.bridge_step_mm)}
         ids, counts = np.unique(sub[~ksub], return_counts=True)
         added = False
         for j, cnt in zip(ids, counts):
@@ -432,6 +440,23 @@ def _grow_across_missing(mask: np.ndarray, missing: np.ndarray, steps: int) -> n
             break
         cur = nxt
     return cv2.dilate(cur, np.ones((5, 5), np.uint8)) > 0
+
+
+def _touches(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether masks ``a`` and ``b`` come within two pixels of each other."""
+    return bool(((cv2.dilate(a.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0) & b).any())
+
+
+def _across_a_step(a: np.ndarray, b: np.ndarray, dw: np.ndarray, missing: np.ndarray, steps: int,
+                   step_mm: float) -> bool:
+    """Whether masks ``a`` and ``b`` face each other across at most ``steps`` pixels of missing depth and
+    their facing sides differ in depth by more than ``step_mm`` (median depth of each side's pixels the
+    other reaches): a shadow or the dropouts of a depth step, not a gap between two surfaces at one depth."""
+    b_near = _grow_across_missing(a, missing, steps) & b
+    a_near = _grow_across_missing(b, missing, steps) & a
+    if not (b_near.any() and a_near.any()):
+        return False
+    return abs(float(np.median(dw[b_near])) - float(np.median(dw[a_near]))) > step_mm
 
 
 def _place(m: np.ndarray, xy, shape) -> np.ndarray:
