@@ -1,3 +1,10 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -16,3 +23,40 @@ def motion():
     from torchhand.synth.motion import subject1_motion
 
     return torch.as_tensor(subject1_motion())
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """Single-threaded for the module: on the shared 2-core machine a second intra-op thread waits for the
+    busy core (a 30 ms render then takes 200 ms), and one thread is what a serial run is compared at."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture
+def interrupted_track():
+    """``run(args, out) -> (returncode, stderr)``: ``torchhand <args>`` in a fresh process (one thread, the
+    system allocator), sent SIGINT once ``out`` (the JSONL) holds two lines; fails if no frame is tracked
+    within 120 s or the process ends before the signal."""
+
+    def run(args, out: Path):
+        env = dict(os.environ, TORCHHAND_MALLOC="system", OMP_NUM_THREADS="1",
+                   PYTHONPATH=str(Path(__file__).parents[1]))
+        proc = subprocess.Popen([sys.executable, "-m", "torchhand.cli", *args], env=env, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            deadline = time.monotonic() + 120
+            while not (out.exists() and out.read_text().count("\n") >= 2):
+                assert proc.poll() is None, proc.stderr.read()
+                assert time.monotonic() < deadline, "no frames tracked within 120 s"
+                time.sleep(0.1)
+            proc.send_signal(signal.SIGINT)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        return proc.returncode, err
+
+    return run

@@ -30,13 +30,7 @@ SR305 = Path(__file__).parent / "data" / "sr305"
 SR305_UNIT_MM = 0.124987
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Single-threaded: on the shared 2-core machine a second intra-op thread waits for the busy core."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")

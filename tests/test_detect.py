@@ -24,14 +24,7 @@ CAM = Camera.msra()
 TIP_MM = 15.0  # a detection is right within 15 mm of a ground-truth tip
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Render and observe single-threaded: on the shared 2-core machine a second intra-op thread waits for
-    the busy core (a 30 ms render then takes 200 ms)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def render(model, theta, margin=30):

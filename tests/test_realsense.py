@@ -3,11 +3,7 @@
 The recordings are made here from the real SR305 PNGs with a pyrealsense2 software device and its recorder,
 then played back through the pipeline: no camera is needed, and nothing of pyrealsense2 is replaced."""
 import json
-import os
-import signal
-import subprocess
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -184,7 +180,7 @@ def test_tracking_a_recording_equals_tracking_its_pngs(recording, tiny_config, t
 
 
 @needs_rs
-def test_ctrl_c_stops_cleanly_with_every_tracked_frame_written(tmp_path, tiny_config):
+def test_ctrl_c_stops_cleanly_with_every_tracked_frame_written(tmp_path, tiny_config, interrupted_track):
     """SIGINT to a running `torchhand track`: exit 0, the frame in progress finished, every tracked frame in
     the JSONL (whole lines, numbered from 0), the summary's count equal to the lines."""
     from torchhand.data.realsense import recording_suffix, write_recording
@@ -192,22 +188,9 @@ def test_ctrl_c_stops_cleanly_with_every_tracked_frame_written(tmp_path, tiny_co
     rec = write_recording(tmp_path / f"long{recording_suffix()}", [_raw(p) for p in PNGS] * 30, Camera.sr305(),
                           SR305_UNIT_MM)
     out = tmp_path / "poses.jsonl"
-    env = dict(os.environ, TORCHHAND_MALLOC="system", OMP_NUM_THREADS="1",
-               PYTHONPATH=str(Path(__file__).parents[1]))
-    proc = subprocess.Popen([sys.executable, "-m", "torchhand.cli", "track", str(rec), "--config", str(tiny_config),
-                             "--scale", "1.15", "--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not (out.exists() and out.read_text().count("\n") >= 2):
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "no frames tracked within 120 s"
-            time.sleep(0.1)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
+    rc, err = interrupted_track(["track", str(rec), "--config", str(tiny_config), "--scale", "1.15",
+                                 "--out", str(out)], out)
+    assert rc == 0, err
     lines = [json.loads(l) for l in out.read_text().splitlines()]
     assert 2 <= len(lines) < 60
     assert [l["frame"] for l in lines] == list(range(len(lines)))

@@ -1,12 +1,8 @@
 """`torchhand track --rerun out.rrd` (torchhand/viz/rerun_log.py), read back with rerun's own file reader
 (rerun.chunk.RrdReader: rerun-sdk 0.47 has no rerun.dataframe module) and compared with the JSONL."""
 import json
-import os
 import shutil
-import signal
-import subprocess
 import sys
-import time
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
@@ -119,7 +115,7 @@ def test_missing_rerun_says_how_to_install(monkeypatch, tmp_path, capsys):
 
 
 @needs_rerun
-def test_ctrl_c_leaves_a_complete_recording(tmp_path):
+def test_ctrl_c_leaves_a_complete_recording(tmp_path, interrupted_track):
     """SIGINT to a running `torchhand track --rerun`: the file is finalized (RrdReader.store() needs its footer)
     and holds exactly the frames the JSONL holds."""
     frames = tmp_path / "frames"
@@ -130,20 +126,8 @@ def test_ctrl_c_leaves_a_complete_recording(tmp_path):
     args = _track_args(tmp_path, "--rerun", str(tmp_path / "out.rrd"))
     args[1] = str(frames)
     out = tmp_path / "poses.jsonl"
-    env = dict(os.environ, TORCHHAND_MALLOC="system", OMP_NUM_THREADS="1", PYTHONPATH=str(Path(__file__).parents[1]))
-    proc = subprocess.Popen([sys.executable, "-m", "torchhand.cli", *args], env=env, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while not (out.exists() and out.read_text().count("\n") >= 2):
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "no frames tracked within 120 s"
-            time.sleep(0.1)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, err
+    rc, err = interrupted_track(args, out)
+    assert rc == 0, err
     n = len(out.read_text().splitlines())
     assert 2 <= n < 30 and f"{n} frames, stopped by Ctrl-C" in err
     rows, _ = _read(tmp_path / "out.rrd")

@@ -26,12 +26,7 @@ SMALL = replace(TrackerConfig(), camera="sr305",
 QUICK = ScaleConfig(frames=2)
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def open_hand(scale, seed):

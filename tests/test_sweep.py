@@ -9,7 +9,6 @@ import tempfile
 
 import numpy as np
 import pytest
-import torch
 import yaml
 
 from torchhand.cli import main
@@ -28,7 +27,7 @@ def clip(tmp_path_factory):
     return d, cfg
 
 
-def test_two_ray_workers_give_the_serial_numbers(clip, tmp_path, monkeypatch):
+def test_two_ray_workers_give_the_serial_numbers(clip, tmp_path, monkeypatch, one_thread):
     """Three seeds on two local Ray workers: every run's per-frame errors and the merged JSON equal the
     serial run at one thread (the workers run on one thread), bit for bit; only the FPS may differ."""
     pytest.importorskip("ray", reason="the ray extra is not installed (make ray)")
@@ -38,12 +37,7 @@ def test_two_ray_workers_give_the_serial_numbers(clip, tmp_path, monkeypatch):
     assert main(["eval", "msra14", data.name, "--config", str(cfg), "--seeds", "0:3", "--workers", "2",
                  "--json", str(out)]) == 0
     par = json.loads(out.read_text())
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        ser = run_tracking_seeds(data, [0, 1, 2], config=TrackerConfig.load(cfg), progress=False)
-    finally:
-        torch.set_num_threads(threads)
+    ser = run_tracking_seeds(data, [0, 1, 2], config=TrackerConfig.load(cfg), progress=False)
     assert par["seeds"] == [0, 1, 2] and [r["num_threads"] for r in par["runs"]] == [1, 1, 1]
     for a, b in zip(par["runs"], ser["runs"]):
         assert a["per_frame_error_mm"] == b["per_frame_error_mm"] and a["status"] == b["status"]
@@ -75,7 +69,7 @@ def ray_head():
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_an_existing_ray_cluster_runs_the_table(clip, ray_head, tmp_path):
+def test_an_existing_ray_cluster_runs_the_table(clip, ray_head, tmp_path, one_thread):
     """--ray-address: the Table 2 rows of one method submitted to a running cluster equal the serial rows,
     and a run's own error (a missing subject) comes back as that error, not a Ray traceback."""
     data, cfg = clip
@@ -83,14 +77,9 @@ def test_an_existing_ray_cluster_runs_the_table(clip, ray_head, tmp_path):
     assert main(["eval", "table2", str(data), "--methods", "icp", "--config", str(cfg), "--ray-address", ray_head,
                  "--json", str(out)]) == 0
     rows = json.loads(out.read_text())["rows"]
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        from torchhand.eval.table2 import run_table2
+    from torchhand.eval.table2 import run_table2
 
-        ser = run_table2(data, methods=["icp"], config=TrackerConfig.load(cfg), progress=False)
-    finally:
-        torch.set_num_threads(threads)
+    ser = run_table2(data, methods=["icp"], config=TrackerConfig.load(cfg), progress=False)
     assert list(rows) == ["icp", "icp*"] == list(ser)
     for k in rows:
         assert rows[k]["per_frame_error_mm"] == ser[k]["per_frame_error_mm"]
