@@ -60,9 +60,7 @@ def _seed_list(text: str) -> list[int]:
 
 
 def _workers(a) -> dict:
-    """--workers / --ray-address as run_all's keywords."""
-    if a.workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {a.workers}")
+    """--workers / --ray-address as run_all's keywords (run_all refuses workers < 1)."""
     return dict(workers=a.workers, address=a.ray_address)
 
 

@@ -354,7 +354,7 @@ class Tracker:
         pose = res.best
         with torch.no_grad():
             terms, joints = self._score(ot, pose)
-        rms = float(np.sqrt(terms["point"] / max(cfg.cost.point_weight, 1e-12) / ot.sampled.shape[0]))
+        rms = _point_rms(terms, cfg.cost.point_weight, ot.sampled.shape[0])
         status = "tracking"
         if rms > cfg.lost_point_rms_mm:
             status = "lost"
@@ -385,6 +385,11 @@ class Tracker:
                 self.model.joints(pose[None])[0])
 
 
+def _point_rms(terms: dict, point_weight: float, num_points: int) -> float:
+    """The RMS point residual (mm) over the ``num_points`` sampled points, from the cost's weighted point term."""
+    return math.sqrt(terms["point"] / max(point_weight, 1e-12) / num_points)
+
+
 def estimate_scale(config: TrackerConfig, frames, camera: Camera | None = None, scale_config: ScaleConfig | None = None,
                    progress=None, model: HandModel | None = None) -> ScaleEstimate:
     """The hand scale of a sequence from its first frames (``optim/scale.py``): each round tracks them from
@@ -409,7 +414,7 @@ def estimate_scale(config: TrackerConfig, frames, camera: Camera | None = None, 
                 r = tracker.step(depth, camera)
             ok = r.status in ("tracking", "reinitialized") and r.observation is not None and not r.observation.empty
             results.append(r if ok else None)
-        rms = [math.sqrt(r.terms["point"] / max(base.cost.point_weight, 1e-12) / r.observation.sampled.shape[0])
+        rms = [_point_rms(r.terms, base.cost.point_weight, r.observation.sampled.shape[0])
                if r is not None else float("nan") for r in results]
         finite = [x for x in rms if math.isfinite(x)]
         if not finite:
