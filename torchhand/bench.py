@@ -1,6 +1,7 @@
 """The real-time benchmark: the paper's tracker configuration on a synthetic subject-1 clip.
 
-Prints (medians over frames after warm-up): end-to-end FPS and the per-stage table next to the paper's
+Prints (medians over frames after warm-up): end-to-end FPS (``step_fps``: wall clock per ``Tracker.step``, as
+every command reports it) and the per-stage table next to the paper's
 2 / 2 / 1 / 35 ms; eager vs torch.compile (optimizer and end to end) with the one-time compile cost;
 1 vs 2 threads; wall-clock FPS of sequential vs pipelined tracking with the correspondences searched every
 ICP step or once per generation (paper and fast presets); a particles x points scaling table with fitted growth exponents; peak resident memory
@@ -8,6 +9,8 @@ over a long run (in a fresh process that only tracks, and in this one); PSO (128
 6-joint error eager vs compiled).  Writes JSON and a markdown table.
 
     torchhand bench [--smoke | --quick] [--frames 30] [--long 1000] [--no-compile] --json out.json --markdown out.md
+    torchhand bench --contention [--settings auto,1,2,2:passive] [--rounds 3]   (torchhand/bench_load.py)
+    torchhand bench --soak 10000
 
 (``python benchmarks/bench_tracker.py`` in a clone, ``python -m torchhand.bench``: the same program.)
 """
@@ -28,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+from torchhand.eval.metrics import step_fps
 
 PAPER_MS = {"preprocess": 2.0, "detect": 2.0, "init": 1.0, "optimize": 35.0}
 _COMPILED_PASSES = 3  # passes of the clip behind the compiled per-stage medians
@@ -93,7 +98,9 @@ def _rendered_frame(index: int = 0, particles: int = 32):
 
 
 def _track(cfg, depths, joints, poses, cycles: int = 1, rss: bool = False):
-    """Track the clip ``cycles`` times (restarting from the ground truth each cycle)."""
+    """Track the clip ``cycles`` times (restarting from the ground truth each cycle): per-frame stage
+    timings, errors (mm), the first frame's seconds, resident memory (MB, with ``rss``) and the wall-clock
+    seconds of every ``step`` (``step_fps``'s input)."""
     import psutil
 
     from torchhand import Camera, Tracker
@@ -101,26 +108,27 @@ def _track(cfg, depths, joints, poses, cycles: int = 1, rss: bool = False):
 
     tracker = Tracker(cfg)
     cam = Camera.msra()
-    stages, errors, rss_mb = [], [], []
+    stages, errors, rss_mb, walls = [], [], [], []
     first = None
     for c in range(cycles):
         tracker.reset(poses[0])
         for i, d in enumerate(depths):
             t0 = time.perf_counter()
             r = tracker.step(d, cam)
+            walls.append(time.perf_counter() - t0)
             if first is None:
-                first = time.perf_counter() - t0
+                first = walls[-1]
             stages.append(r.timings_ms)
             errors.append(float(joint_error(r.joints[None], torch.tensor(joints[i], dtype=torch.float32)[None])[0]))
             if rss:
                 rss_mb.append(psutil.Process().memory_info().rss / 2**20)
-    return stages, errors, first, rss_mb
+    return stages, errors, first, rss_mb, walls
 
 
 def _memory(cfg, depths, joints, poses, cycles: int, frames: int) -> dict:
     """Resident memory while tracking the clip ``cycles`` times: after the first clip, at the end, and
     this process's peak (MB)."""
-    _, _, _, rss = _track(cfg, depths, joints, poses, cycles=cycles, rss=True)
+    _, _, _, rss, _ = _track(cfg, depths, joints, poses, cycles=cycles, rss=True)
     return {"rss_mb_start": rss[min(len(rss) - 1, frames)], "rss_mb_end": rss[-1], "peak_rss_mb": _peak_rss_mb(),
             "rss_frames": len(rss)}
 
@@ -219,7 +227,7 @@ def _compare_configs(names: list, depths, joints, poses, passes: int) -> dict:
     """``--configs``: presets side by side, compiled, end to end on the clip.  The presets take turns pass by
     pass (a pass: the clip from the ground truth), so that a shared machine's slow phases fall on all of
     them alike.  Per preset: the first frame's seconds (compile, or load from inductor's disk cache), the
-    per-stage medians over the passes after the first frame, FPS = 1000 / median total ms, the mean 6-joint
+    per-stage medians over the passes after the first frame, FPS (``step_fps``: wall clock per step), the mean 6-joint
     error of the first pass, and resident memory after the first and the last pass (MB)."""
     import psutil
 
@@ -231,7 +239,7 @@ def _compare_configs(names: list, depths, joints, poses, passes: int) -> dict:
     for name in names:
         cfg = replace(TrackerConfig.load(name), scale=1.1)
         rows[name] = {"tracker": Tracker(replace(cfg, optim=replace(cfg.optim, compile=True))), "stages": [],
-                      "rss_mb": []}
+                      "rss_mb": [], "walls": []}
     for k in range(passes):
         for name, row in rows.items():
             tracker = row["tracker"]
@@ -240,8 +248,9 @@ def _compare_configs(names: list, depths, joints, poses, passes: int) -> dict:
             for i, d in enumerate(depths):
                 t0 = time.perf_counter()
                 results.append(tracker.step(d, cam))
+                row["walls"].append(time.perf_counter() - t0)
                 if k == 0 and i == 0:
-                    row["first_frame_s"] = time.perf_counter() - t0
+                    row["first_frame_s"] = row["walls"][-1]
                 elif i > 0:
                     row["stages"].append(results[-1].timings_ms)
             if k == 0:
@@ -250,12 +259,17 @@ def _compare_configs(names: list, depths, joints, poses, passes: int) -> dict:
     out = {}
     for name, row in rows.items():
         st = _stage_medians(row["stages"], skip=0)
-        out[name] = {"fps": 1e3 / st["total"], "stages_ms": st, "first_frame_s": row["first_frame_s"],
+        out[name] = {"fps": step_fps(row["walls"]), "stages_ms": st, "first_frame_s": row["first_frame_s"],
                      "error_mm": row["error_mm"], "rss_mb_first_pass": row["rss_mb"][0], "rss_mb_last_pass": row["rss_mb"][-1]}
     return out
 
 
 def main(argv=None) -> int:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if {"--contention", "--soak", "--worker"} & {x.split("=")[0] for x in args}:
+        from torchhand.bench_load import main as load_main  # speed under load, long runs: their own program
+
+        return load_main(args)
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--quick", action="store_true", help="short clip, short long-run, 2-generation scaling probes")
     p.add_argument("--smoke", action="store_true",
@@ -264,7 +278,8 @@ def main(argv=None) -> int:
                         "scaling grid; its numbers measure nothing")
     p.add_argument("--frames", type=int, default=None, help="clip length (default 30, quick 6, smoke 2)")
     p.add_argument("--long", type=int, default=None, help="frames of the memory run (default 1000, quick 24, smoke 2)")
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=None,
+                   help="intra-op threads (default: as the commands run, torchhand.runtime's choice)")
     p.add_argument("--no-compile", action="store_true")
     p.add_argument("--json", default=None)
     p.add_argument("--markdown", default=None)
@@ -282,14 +297,14 @@ def main(argv=None) -> int:
                    help="read the clip from this directory instead of rendering it (the full run passes its own "
                         "to the --memory-only and --first-frame-only processes)")
     a = p.parse_args(argv)
-    from torchhand.allocator import allocation, speed_up_allocation
+    from torchhand import runtime
+    from torchhand.allocator import allocation
 
-    if argv is None:  # run as a script: on tcmalloc when installed, else the tensor cache, as the CLI runs
-        speed_up_allocation()
+    # run as a script, the allocation as the CLI sets it up (there main did it before parsing)
+    a.threads = runtime.configure(threads=a.threads, allocation=argv is None).threads
     short = a.quick or a.smoke
     frames = a.frames or (2 if a.smoke else 6 if a.quick else 30)
     long_frames = a.long or (2 if a.smoke else 24 if a.quick else 1000)
-    torch.set_num_threads(a.threads)
     from tqdm import tqdm
 
     from torchhand import Camera, HandModel, OptimConfig, TrackerConfig, observe
@@ -332,18 +347,18 @@ def main(argv=None) -> int:
     if a.smoke:
         out["smoke"] = True
 
-    st_e, err_e, _, _ = _track(base, depths, joints, poses)
+    st_e, err_e, _, _, walls = _track(base, depths, joints, poses)
     out["stages_ms_eager"] = _stage_medians(st_e)
-    out["fps_eager"] = 1e3 / out["stages_ms_eager"]["total"]
+    out["fps_eager"] = step_fps(walls)
     out["error_eager_mm"] = float(np.mean(err_e))
     if not a.no_compile:
         comp_cfg = replace(base, optim=replace(base.optim, compile=True))
         # three passes of the clip (the error from the first, as the eager one): a compiled frame is short,
         # and a median over 90 frames rides out the shared machine's bursts better than one over 30
-        st_c, err_c, first, _ = _track(comp_cfg, depths, joints, poses, cycles=_COMPILED_PASSES)
+        st_c, err_c, first, _, walls = _track(comp_cfg, depths, joints, poses, cycles=_COMPILED_PASSES)
         out["stages_ms"] = _stage_medians(st_c)
         out["stage_passes"] = _COMPILED_PASSES
-        out["fps"] = 1e3 / out["stages_ms"]["total"]
+        out["fps"] = step_fps(walls)
         out["compile_first_frame_s"] = first
         out["error_compiled_mm"] = float(np.mean(err_c[: len(depths)]))
         out["accuracy_delta_mm"] = abs(out["error_compiled_mm"] - out["error_eager_mm"])
@@ -357,8 +372,8 @@ def main(argv=None) -> int:
     out["fps_by_threads"] = {}
     for n in (1, 2):
         torch.set_num_threads(n)
-        st, _, _, _ = _track(run_cfg, depths[: max(3, frames // 2)], joints, poses)
-        out["fps_by_threads"][n] = 1e3 / _stage_medians(st)["total"]
+        _, _, _, _, walls = _track(run_cfg, depths[: max(3, frames // 2)], joints, poses)
+        out["fps_by_threads"][n] = step_fps(walls)
     torch.set_num_threads(a.threads)
 
     # end to end, wall clock: sequential steps against the pipelined loop, with the paper's correspondence

@@ -1,4 +1,5 @@
-"""The paper's accuracy metric: mean 3-D error over wrist + 5 fingertips, success = error < 10 mm."""
+"""The paper's accuracy metric (mean 3-D error over wrist + 5 fingertips, success = error < 10 mm) and the
+one frame-rate definition every command reports (``step_fps``)."""
 from __future__ import annotations
 
 import math
@@ -25,3 +26,13 @@ def summarize(errors_mm, threshold: float = SUCCESS_MM) -> dict:
     ci = 1.96 * e.std(ddof=1) / math.sqrt(e.size) if e.size > 1 else float("nan")
     return {"mean_error_mm": float(e.mean()), "success_rate": float((e < threshold).mean()),
             "ci95_mm": float(ci), "n": int(e.size)}
+
+
+def step_fps(step_seconds) -> float:
+    """Frames per second as ``bench``, ``eval``, ``track`` and ``demo`` report it: 1 / the median wall-clock
+    seconds of one ``Tracker.step`` call (reading the frame not included), over the frames after the first
+    (the first one may compile or load the optimizer); a single frame counts as it is."""
+    t = np.asarray(step_seconds, dtype=np.float64).ravel()
+    if t.size == 0:
+        raise ValueError("no step times to make a frame rate of")
+    return float(1.0 / np.median(t[1:] if t.size > 1 else t))

@@ -18,7 +18,7 @@ from ..sensing.camera import Camera
 from ..synth.dataset import parse_frames
 from ..synth.motion import _palm_pose, fit_pose
 from ..tracker import Tracker, TrackerConfig
-from .metrics import joint_error, summarize
+from .metrics import joint_error, step_fps, summarize
 
 PALM_JOINTS = ("wrist", "index_mcp", "middle_mcp", "ring_mcp", "little_mcp")
 
@@ -120,8 +120,8 @@ def track_sequence(seq: HandSequence, scale: float | None = None, method: str = 
 
         it = bar = tqdm(sel, desc=f"track {seq.name} {method}{'*' if finger_init else ''}", unit="frame")
     for k, i in enumerate(it):
-        t0 = time.perf_counter()
         depth = seq.depth(i)
+        t0 = time.perf_counter()
         r = tracker.step(depth, cam)
         times.append(time.perf_counter() - t0)
         if on_frame is not None:
@@ -130,7 +130,7 @@ def track_sequence(seq: HandSequence, scale: float | None = None, method: str = 
         per_joint.append((r.joints[shared] - truth[k][shared]).norm(dim=-1).tolist())
         statuses.append(r.status)
         if progress:
-            bar.set_postfix(err=f"{errors[-1]:.1f}mm", fps=f"{1 / np.median(times):.1f}")
+            bar.set_postfix(err=f"{errors[-1]:.1f}mm", fps=f"{step_fps(times):.1f}")
     summary = summarize(errors)
     return {
         "dataset": seq.dataset, "subject": seq.name, "path": str(seq.path), "scale": s, "method": method,
@@ -139,7 +139,7 @@ def track_sequence(seq: HandSequence, scale: float | None = None, method: str = 
         "metric_joints": [JOINT_NAMES[j] for j in metric], "mean_error_mm": summary["mean_error_mm"],
         "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
         "per_joint_error_mm": dict(zip(seq.joint_names, np.mean(per_joint, axis=0).tolist())),
-        "fps": float(1.0 / np.median(times)), "per_frame_error_mm": errors, "status": statuses,
+        "fps": step_fps(times), "per_frame_error_mm": errors, "status": statuses,
         "num_threads": torch.get_num_threads(), "malloc": loaded_allocator(),
     }
 
@@ -229,7 +229,7 @@ def run_one_frame(data_dir, subject: str | None = "Subject1", scale: float | Non
         "subject": sub.name, "scale": s, "method": method, "finger_init": finger_init, "protocol": "one-frame",
         "frames": [sel[0], sel[-1] + 1], "mean_error_mm": summary["mean_error_mm"],
         "success_rate": summary["success_rate"], "ci95_mm": summary["ci95_mm"],
-        "floor_error_mm": float(np.mean(floor)), "fps": float(1.0 / np.median(times)),
+        "floor_error_mm": float(np.mean(floor)), "fps": step_fps(times),
         "per_frame_error_mm": errors, "per_frame_floor_mm": floor, "num_threads": torch.get_num_threads(),
         "malloc": loaded_allocator(),
     }
