@@ -2,23 +2,14 @@
 error falls in a band, e.g. [15, 25] mm (paper Sec. 5, Table 1)."""
 from __future__ import annotations
 
-import math
-
 import torch
 
 from ..model.hand import HandModel
-from ..model.layout import ANGLES, NUM_DOF, TRANSLATION
+from ..model.layout import NUM_DOF
+from ..optim.particles import noise_scale
 from .metrics import joint_error
 
 LEVELS = ((15.0, 25.0), (25.0, 35.0), (35.0, 45.0))
-
-
-def noise_scale(angle_deg: float = 5.0, translation_mm: float = 15.0, dtype=torch.float32) -> torch.Tensor:
-    """(26,) per-DOF standard deviations: ``angle_deg`` on every angle, ``translation_mm`` on position."""
-    s = torch.empty(NUM_DOF, dtype=dtype)
-    s[TRANSLATION] = translation_mm
-    s[ANGLES] = math.radians(angle_deg)
-    return s
 
 
 @torch.no_grad()

@@ -13,10 +13,10 @@ from ..data.datasets import open_msra14
 from ..data.msra14 import open_subject
 from ..data.sequence import HandSequence
 from ..model.hand import HandModel
+from ..model.ik import fit_pose, palm_pose
 from ..model.layout import EVAL_JOINTS, JOINT_NAMES, NUM_DOF, NUM_JOINTS
 from ..sensing.camera import Camera
 from ..synth.dataset import parse_frames
-from ..synth.motion import _palm_pose, fit_pose
 from ..tracker import Tracker, TrackerConfig
 from .metrics import joint_error, step_fps, summarize
 
@@ -29,7 +29,7 @@ def pose_from_joints(model: HandModel, joints: np.ndarray, init: torch.Tensor | 
     import copy
 
     md = copy.deepcopy(model).double()
-    start = _palm_pose(joints, md)
+    start = palm_pose(joints, md)
     if init is not None:  # warm-start the fingers; the palm comes from a rigid fit of this frame
         start[6:] = init.double()[6:]
     # a copy: datasets hand out their ground truth read-only, which torch cannot wrap without a warning

@@ -3,10 +3,20 @@ joint limits after every move; initial sets are Gaussian perturbations of a pose
 on every angle, 15 mm on position), optionally with some particles seeded from given poses."""
 from __future__ import annotations
 
+import math
+
 import torch
 
 from ..model.hand import HandModel
-from ..eval.perturb import noise_scale
+from ..model.layout import ANGLES, NUM_DOF, TRANSLATION
+
+
+def noise_scale(angle_deg: float = 5.0, translation_mm: float = 15.0, dtype=torch.float32) -> torch.Tensor:
+    """(26,) per-DOF standard deviations: ``angle_deg`` on every angle, ``translation_mm`` on position."""
+    s = torch.empty(NUM_DOF, dtype=dtype)
+    s[TRANSLATION] = translation_mm
+    s[ANGLES] = math.radians(angle_deg)
+    return s
 
 
 def init_particles(model: HandModel, pose: torch.Tensor, n: int, generator: torch.Generator,
