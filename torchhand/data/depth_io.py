@@ -22,7 +22,7 @@ import numpy as np
 
 from .msra14 import JOINT_FILE, DatasetError, open_subject, read_camera, read_depth_bin
 
-__all__ = ["read_depth", "read_depth_sequence", "DepthSequence", "clean_depth", "natural_key"]
+__all__ = ["read_depth", "read_depth_sequence", "DepthSequence", "clean_depth", "natural_key", "decode_image"]
 
 _IMAGE_EXTS = (".png", ".bin")
 
@@ -63,15 +63,24 @@ def _require_file(path: Path) -> None:
         raise _err(path, "is not a file")
 
 
-def _read_png(path: Path) -> np.ndarray:
+def decode_image(path) -> np.ndarray:
+    """The image in file ``path`` as OpenCV decodes it (any depth and channels), or DatasetError naming it."""
     import cv2  # deferred: the rest of torchhand.data works without OpenCV's import cost
 
+    path = Path(path)
     _require_file(path)
     # imdecode instead of imread: imread returns None for unreadable files *and* for non-ASCII paths on some
-    # platforms, with no reason given.
-    img = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    # platforms, with no reason given.  An empty buffer is not passed: imdecode asserts on it (a cv2.error
+    # that names no file).
+    buf = np.fromfile(path, dtype=np.uint8)
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED) if buf.size else None
     if img is None:
         raise _err(path, "could not be decoded as an image")
+    return img
+
+
+def _read_png(path: Path) -> np.ndarray:
+    img = decode_image(path)
     if img.dtype != np.uint16 or img.ndim != 2:
         channels = 1 if img.ndim == 2 else img.shape[2]
         raise _err(path, f"expected a single-channel 16-bit depth PNG, got {img.dtype} with {channels} channel(s)")
@@ -81,11 +90,20 @@ def _read_png(path: Path) -> np.ndarray:
 def _load_array(path: Path, key: str | None, mmap: bool = False) -> np.ndarray:
     """The array inside a ``.npy`` or the ``key`` (or only) array of a ``.npz``."""
     _require_file(path)
+    npy = path.suffix.lower() == ".npy"
     try:
-        if path.suffix.lower() == ".npy":
-            arr = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+        # np.load goes by the content, not the name: a .npz renamed .npy would come back as an archive
+        loaded = np.load(path, mmap_mode="r" if mmap and npy else None, allow_pickle=False)
+        archive = isinstance(loaded, np.lib.npyio.NpzFile)
+        if archive and npy:
+            loaded.close()
+            raise _err(path, "holds a .npz archive, not a .npy array; rename it .npz")
+        if not archive and not npy:
+            raise _err(path, "holds a single .npy array, not a .npz archive; rename it .npy")
+        if npy:
+            arr = loaded
         else:
-            with np.load(path, allow_pickle=False) as z:
+            with loaded as z:
                 names = list(z.files)
                 if key is None:
                     if len(names) != 1:
@@ -96,9 +114,14 @@ def _load_array(path: Path, key: str | None, mmap: bool = False) -> np.ndarray:
                 arr = z[key]
     except DatasetError:
         raise
-    except (ValueError, OSError, EOFError) as e:  # corrupt file, pickled object array, ...
-        raise _err(path, f"could not be loaded as a numpy array ({e})") from None
+    # numpy's parsers raise whatever their step met on malformed bytes (ValueError, EOFError, SyntaxError and
+    # tokenize.TokenError from a damaged header, zipfile.BadZipFile, zlib.error, MemoryError for a header
+    # claiming a huge array, ...): all of them mean this file is not a usable array
+    except Exception as e:
+        raise _err(path, f"could not be loaded as a numpy array ({type(e).__name__}: {e})") from None
     _check_numeric(path, arr)
+    if arr.size == 0:
+        raise _err(path, f"holds no pixels (shape {arr.shape})")
     return arr
 
 

@@ -43,6 +43,8 @@ def read_hands17_annotation(path) -> tuple[list[str], np.ndarray]:
     except UnicodeDecodeError as e:
         raise DatasetError(f"{path}: annotation file is not plain ASCII text ({e.reason} at byte {e.start})") \
             from None
+    except OSError as e:  # a directory of that name, a plain file where a folder of the path should be, ...
+        raise DatasetError(f"{path}: annotation file could not be read ({e.strerror})") from None
     names, rows = [], []
     for k, line in enumerate(lines, 1):
         tokens = line.split()

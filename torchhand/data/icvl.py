@@ -66,6 +66,8 @@ def read_icvl_labels(path) -> tuple[list[str], np.ndarray]:
         raise DatasetError(f"{path}: label file not found") from None
     except UnicodeDecodeError as e:
         raise DatasetError(f"{path}: label file is not plain ASCII text ({e.reason} at byte {e.start})") from None
+    except OSError as e:  # a directory of that name, a plain file where a folder of the path should be, ...
+        raise DatasetError(f"{path}: label file could not be read ({e.strerror})") from None
     names, rows = [], []
     n_values = ICVL_NUM_JOINTS * 3
     for k, line in enumerate(lines, 1):

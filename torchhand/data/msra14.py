@@ -109,23 +109,28 @@ def read_camera(folder) -> dict:
     """The intrinsics of a subject folder: its ``camera.json``, else the MSRA camera (320 x 240).
 
     Returns ``dict(fx, fy, cx, cy, width, height)`` (floats, ints for the size).  A camera.json that is not
-    JSON, lacks a key, has an unknown one or a non-positive focal length or size raises DatasetError."""
+    JSON (or not a file), lacks a key, has an unknown one, a value that is not a finite number, a
+    non-positive focal length or size raises DatasetError."""
     import json
 
     path = Path(folder) / CAMERA_FILE
-    if not path.is_file():
+    if not path.exists():
         return dict(MSRA14_CAMERA)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise _err(path, f"is not valid JSON ({e})") from None
+    except OSError as e:  # a directory of that name: taking the MSRA camera instead would misread every frame
+        raise _err(path, f"could not be read ({e.strerror})") from None
     if not isinstance(data, dict) or set(data) != set(_CAMERA_KEYS):
         got = sorted(data) if isinstance(data, dict) else type(data).__name__
         raise _err(path, f"must hold exactly the keys {list(_CAMERA_KEYS)}, got {got}")
+    if any(isinstance(data[k], bool) for k in _CAMERA_KEYS):  # float(true) would be 1.0
+        raise _err(path, "values must be numbers, not true / false")
     try:
         cam = {k: float(data[k]) for k in _CAMERA_KEYS[:4]}
         cam.update(width=int(data["width"]), height=int(data["height"]))
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise _err(path, "values must be numbers") from None
     if data["width"] != cam["width"] or data["height"] != cam["height"]:
         raise _err(path, "width and height must be integers")
@@ -155,18 +160,22 @@ def write_camera(folder, camera) -> Path:
 def read_depth_bin(path, width: int = MSRA14_WIDTH, height: int = MSRA14_HEIGHT) -> np.ndarray:
     """Read one MSRA-2014 depth frame.
 
-    Returns ``(height, width)`` float32 depth in mm, exactly the values stored in the file (0 = no depth; no
-    clean-up is done here so that a write/read round trip is bit-exact; :func:`torchhand.data.depth_io.read_depth`
-    additionally zeroes NaN/inf/negative values).
+    Returns ``(height, width)`` float32 depth in mm, 0 = no depth: the values stored in the file, with NaN,
+    inf and negative values (which the format cannot mean) read as 0.  :func:`write_depth_bin` refuses those,
+    so what it wrote reads back bit for bit.
 
     Raises :class:`DatasetError` if the file is missing or its size is not ``width * height * 4`` bytes.
     """
+    from .depth_io import clean_depth  # deferred: depth_io imports this module
+
     path = Path(path)
     expected = width * height * _DEPTH_DTYPE.itemsize
     try:
         size = path.stat().st_size
     except FileNotFoundError:
         raise _err(path, "depth file not found") from None
+    except OSError as e:  # e.g. a plain file where a folder of the path should be
+        raise _err(path, f"depth file could not be read ({e.strerror})") from None
     if not path.is_file():
         raise _err(path, "is not a file")
     if size != expected:
@@ -179,7 +188,7 @@ def read_depth_bin(path, width: int = MSRA14_WIDTH, height: int = MSRA14_HEIGHT)
     data = np.fromfile(path, dtype=_DEPTH_DTYPE, count=width * height)
     if data.size != width * height:  # file changed between stat and read
         raise _err(path, f"read {data.size} values, expected {width * height}")
-    return data.reshape(height, width).astype(np.float32, copy=False)
+    return clean_depth(data.reshape(height, width))
 
 
 def write_depth_bin(path, depth, width: int = MSRA14_WIDTH, height: int = MSRA14_HEIGHT) -> None:
@@ -220,6 +229,8 @@ def read_joints(path) -> np.ndarray:
         raise _err(path, "joint file not found") from None
     except UnicodeDecodeError as e:
         raise _err(path, f"joint file is not plain ASCII text ({e.reason} at byte {e.start})") from None
+    except OSError as e:  # a directory of that name, a plain file where a folder of the path should be, ...
+        raise _err(path, f"joint file could not be read ({e.strerror})") from None
     lines = text.rstrip().splitlines()
     if not lines:
         raise _err(path, "joint file is empty; expected the frame count on the first line")
@@ -300,7 +311,7 @@ class MSRA14Subject:
         return len(self.frames)
 
     def depth(self, i: int) -> np.ndarray:
-        """Depth of frame ``i``: ``(height, width)`` float32, mm, 0 = no depth (raw file values)."""
+        """Depth of frame ``i``: ``(height, width)`` float32, mm, 0 = no depth (:func:`read_depth_bin`)."""
         return read_depth_bin(self.depth_paths[i], self.camera_params["width"], self.camera_params["height"])
 
     @property
@@ -309,14 +320,14 @@ class MSRA14Subject:
 
     def hand_mask(self, i: int) -> np.ndarray:
         """Frame ``i``'s hand mask, ``(height, width)`` bool (synthetic subjects only)."""
-        import cv2
+        from .depth_io import decode_image
 
         path = self.path / hand_mask_filename(self.frames[i])
         if not path.is_file():
             raise _err(path, "hand mask not found (only synthetic subjects written with masks have them)")
-        m = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+        m = decode_image(path)
         shape = (self.camera_params["height"], self.camera_params["width"])
-        if m is None or m.ndim != 2 or m.shape != shape:
+        if m.ndim != 2 or m.shape != shape:
             raise _err(path, f"expected a single-channel {shape[1]}x{shape[0]} mask image")
         return m > 0
 
@@ -378,7 +389,10 @@ def open_subject(root, subject: str | None = None, scale: float | None = None) -
         except FileNotFoundError:
             raise _err(p, f"depth frame missing ({JOINT_FILE} lists {len(frames)} frames)") from None
         if size != expected:
-            raise _err(p, f"depth file has {size} bytes, expected {expected} ({w}x{h} float32, no header)")
+            # say where the size comes from: a lost camera.json shows up here, as frames of the wrong size
+            src = CAMERA_FILE if (sub_dir / CAMERA_FILE).exists() else f"the MSRA camera: no {CAMERA_FILE}"
+            raise _err(p, f"depth file has {size} bytes, expected {expected} ({w}x{h} float32 as in {src}, "
+                          "no header)")
     if scale is None:
         scale = MSRA14_SUBJECT_SCALES.get(name)
     elif not (isinstance(scale, (int, float)) and math.isfinite(scale) and scale > 0):

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..model.layout import JOINT_NAMES
+from .depth_io import clean_depth
 from .msra14 import JOINT_FILE, DatasetError, read_joints, write_joints
 from .sequence import HandSequence, check_camera
 
@@ -41,13 +42,18 @@ def _bin_name(i: int) -> str:
 def read_msra15_bin(path, width: int = 320, height: int = 240) -> np.ndarray:
     """One MSRA-2015 ``.bin`` -> ``(height, width)`` float32 mm, 0 outside the stored crop.
 
-    Raises DatasetError if the file is missing, shorter than its header, its image size is not
-    ``width x height``, the crop lies outside the image, or the byte count disagrees with the crop."""
+    NaN, inf and negative values (no depth the format can mean) are read as 0.  Raises DatasetError if the file
+    is missing, shorter than its header, its image size is not ``width x height``, the crop lies outside the
+    image, or the byte count disagrees with the crop."""
     path = Path(path)
     try:
         size = os.stat(path).st_size
     except FileNotFoundError:
         raise DatasetError(f"{path}: depth file not found") from None
+    except OSError as e:  # e.g. a plain file where a folder of the path should be
+        raise DatasetError(f"{path}: depth file could not be read ({e.strerror})") from None
+    if not path.is_file():
+        raise DatasetError(f"{path}: is not a file")
     if size < 6 * _HEADER.itemsize:
         raise DatasetError(f"{path}: {size} bytes, shorter than the 24-byte header - truncated?")
     raw = np.fromfile(path, dtype=np.uint8)
@@ -63,7 +69,7 @@ def read_msra15_bin(path, width: int = 320, height: int = 240) -> np.ndarray:
         raise DatasetError(f"{path}: {size} bytes, expected {expected} (header + {right - left}x{bottom - top} "
                            f"float32 crop)" + (" - truncated?" if size < expected else ""))
     out = np.zeros((h, w), np.float32)
-    out[top:bottom, left:right] = raw[24:].view(_DEPTH).reshape(bottom - top, right - left)
+    out[top:bottom, left:right] = clean_depth(raw[24:].view(_DEPTH).reshape(bottom - top, right - left))
     return out
 
 

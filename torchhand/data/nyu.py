@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .depth_io import decode_image
 from .msra14 import DatasetError
 from .sequence import HandSequence, apply_joint_map, check_camera, stat_frames
 
@@ -51,14 +52,8 @@ def nyu_depth_filename(index: int, kinect: int = 1) -> str:
 
 def read_nyu_depth(path) -> np.ndarray:
     """One NYU depth PNG -> ``(480, 640)`` float32 mm (G * 256 + B; 0 = no depth)."""
-    import cv2
-
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(f"{path}: depth image not found")
-    img = cv2.imdecode(np.fromfile(path, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise DatasetError(f"{path}: could not be decoded as an image")
+    img = decode_image(path)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         ch = 1 if img.ndim == 2 else img.shape[2]
         raise DatasetError(f"{path}: expected an 8-bit RGB PNG (depth = G * 256 + B), got {img.dtype} with "
@@ -76,8 +71,10 @@ def _load_mat(path: Path) -> dict:
         return scipy.io.loadmat(path)
     except NotImplementedError as e:  # scipy reads MATLAB v4-v7.2; v7.3 is HDF5
         raise DatasetError(f"{path}: MATLAB v7.3 (HDF5) files are not supported; save it as -v7 ({e})") from None
-    except (ValueError, OSError, TypeError) as e:  # truncated or not a MATLAB file
-        raise DatasetError(f"{path}: could not be read as a MATLAB file ({e})") from None
+    # scipy's reader raises whatever its step met on damaged bytes (MatReadError, ValueError, IndexError,
+    # UnboundLocalError, ...): all of them mean this file is not a readable MATLAB file
+    except Exception as e:
+        raise DatasetError(f"{path}: could not be read as a MATLAB file ({type(e).__name__}: {e})") from None
 
 
 def open_nyu(root, kinect: int = 1, joints: str = "all", camera=None) -> HandSequence:
