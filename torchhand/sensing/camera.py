@@ -1,6 +1,8 @@
 """Pinhole camera: intrinsics, projection and back-projection (OpenCV frame: x right, y down, z forward)."""
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import torch
@@ -8,7 +10,11 @@ import torch
 
 @dataclass(frozen=True)
 class Camera:
-    """Pinhole intrinsics in pixels; image size ``width`` x ``height``."""
+    """Pinhole intrinsics in pixels; image size ``width`` x ``height``.
+
+    fx, fy: positive; cx, cy: finite, anywhere (a crop of a larger image keeps the full image's principal
+    point, which may then lie outside the crop); width, height: positive integers.  Anything else raises
+    ValueError naming the field."""
 
     fx: float
     fy: float
@@ -18,10 +24,18 @@ class Camera:
     height: int
 
     def __post_init__(self):
-        if not (self.fx > 0 and self.fy > 0):
-            raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"image size must be positive, got {self.width}x{self.height}")
+        # every projection divides by fx, fy and adds cx, cy: a NaN, inf or non-number here would only show
+        # up frames later as NaN points, so each field is checked by name when the camera is made
+        for name in ("fx", "fy", "cx", "cy"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Real) or not math.isfinite(v):
+                raise ValueError(f"camera {name} must be a finite number, got {name}={v!r}")
+            if name in ("fx", "fy") and not v > 0:
+                raise ValueError(f"camera focal length {name} must be positive, got {name}={v!r}")
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v <= 0:
+                raise ValueError(f"camera image {name} must be a positive integer, got {name}={v!r}")
 
     @classmethod
     def msra(cls) -> "Camera":
