@@ -8,7 +8,8 @@
 
 A frame without a hand, or garbage (NaN, all zeros, wrong size), never raises from ``step``: the
 result says ``empty`` (no hand) or ``lost`` (a hand the tracker cannot explain), the last pose is kept,
-and detection re-initialises the tracker when the hand is back.
+and detection re-initialises the tracker when the hand is back.  Only something that is not an
+array at all (None, a file name, a list) raises: TypeError.
 """
 from __future__ import annotations
 
@@ -235,7 +236,17 @@ class Tracker:
 
     def step(self, depth, camera: Camera | None = None) -> FrameResult:
         """Track one frame. depth: (H, W) mm (numpy or torch). Returns a FrameResult.  A "scale: auto"
-        tracker that has not been calibrated estimates the scale from this frame first."""
+        tracker that has not been calibrated estimates the scale from this frame first.
+
+        The result's pose: "tracking" / "reinitialized": the new pose (finite), which the tracker keeps;
+        "lost": the rejected fit (finite), the tracker keeps its last pose; "empty" (no hand, or an array
+        that is no depth image: wrong shape, bool, complex): the last pose itself (NaN when there is none).
+        TypeError when ``depth`` is not a numpy array or torch tensor at all, or ``camera`` not a Camera:
+        a caller's mistake, not a frame without a hand."""
+        if not isinstance(depth, (np.ndarray, torch.Tensor)):
+            raise TypeError(f"depth must be a numpy array or torch tensor, got {type(depth).__name__}")
+        if camera is not None and not isinstance(camera, Camera):
+            raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
         if self.scale_pending:
             self._calibrate_or_wait([depth], camera)
         return self._optimize(self._prepare(depth, camera, self.pose, self.lost, self.generator))

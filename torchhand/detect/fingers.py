@@ -280,6 +280,9 @@ class _Grid:
 def _downsample(depth: np.ndarray, camera: Camera, crop, k: int) -> _Grid:
     """Block-average the hand's depth over k x k blocks of the crop (aligned to multiples of k)."""
     u0, v0, u1, v1 = crop
+    # a "hand" a few mm from the camera (garbage depth, or metres passed as mm) asks for blocks larger than
+    # its crop, and a 0 x 0 grid would stop cv2.resize: one block over the whole crop then
+    k = max(1, min(k, u1 - u0, v1 - v0))
     u0, v0 = u0 - u0 % k, v0 - v0 % k
     u1 = min(u1 + (-u1) % k, camera.width - camera.width % k)
     v1 = min(v1 + (-v1) % k, camera.height - camera.height % k)

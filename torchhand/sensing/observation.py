@@ -114,7 +114,13 @@ def as_depth_array(depth, camera: Camera) -> np.ndarray:
     all count as missing depth.
     """
     if isinstance(depth, torch.Tensor):
-        depth = depth.detach().cpu().numpy()
+        depth = depth.detach().cpu()
+        if depth.is_floating_point() and depth.dtype not in (torch.float16, torch.float32, torch.float64):
+            depth = depth.float()  # bfloat16 and the float8 types have no numpy dtype
+        try:
+            depth = depth.numpy()
+        except TypeError as e:  # a tensor dtype numpy lacks (quantized, complex32, ...)
+            raise DepthInputError(f"depth must be a real numeric array (mm), got tensor dtype {depth.dtype}") from e
     if not isinstance(depth, np.ndarray):
         raise DepthInputError(f"depth must be a numpy array or torch tensor, got {type(depth).__name__}")
     if depth.dtype == bool or not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
