@@ -166,7 +166,7 @@ def test_track_reset_every_writes_fit_quality(tmp_path):
     rc = main(["track", str(SR305), "--camera", "sr305", "--depth-unit", str(SR305_UNIT_MM), "--reset-every", "1",
                "--config", str(cfg), "--out", str(out), "--threads", "1"])
     assert rc == 0
-    from torchhand.tracker import TrackerConfig, sphere_table_path
+    from torchhand.tracker import TrackerConfig, frame_seed, sphere_table_path
 
     # the reference model is the tracker's own: the preset's sphere table at the written scale
     tracker_cfg = TrackerConfig.load(str(cfg))
@@ -183,7 +183,8 @@ def test_track_reset_every_writes_fit_quality(tmp_path):
         posed += 1
         assert math.isfinite(line["point_rms_mm"]) and 0.0 <= line["silhouette_iou"] <= 1.0
         raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) * SR305_UNIT_MM
-        obs = observe(raw, CAM, ObservationConfig(), torch.Generator().manual_seed(0))
+        # a fresh tracker's first frame draws from frame_seed(seed 0, frame 0)
+        obs = observe(raw, CAM, ObservationConfig(), torch.Generator().manual_seed(frame_seed(0, 0)))
         with torch.no_grad():
             centers = model(torch.tensor([line["pose"]]))[0][0].double().numpy()
         ref = nearest_surface_rms(obs.sampled.double().numpy(), centers, model.radii.double().numpy())

@@ -74,6 +74,36 @@ def test_pipelined_track_is_ordered_deterministic_and_tracks(model, clip):
     assert tracker.pose is not None and torch.equal(tracker.pose, a[-1].pose)
 
 
+def test_state_restore_continues_bit_for_bit(clip):
+    """A tracker restored from another's ``state()`` after frame k gives that tracker's results from frame
+    k+1 on, bit for bit, the state passed through JSON: each frame draws from a generator of its own
+    (``frame_seed(seed, frames since the reset)``), so pose, previous pose, lost, the frame count and the
+    scale are all that one frame hands the next."""
+    import json
+
+    from torchhand.tracker import TrackerState
+
+    poses, frames = clip
+    cfg = TrackerConfig(**{**SMALL, "optim": OptimConfig(particles=8, generations=2, icp_steps=2)})
+    a = Tracker(cfg)
+    a.reset(poses[0])
+    results, states = [], []
+    for depth in frames[:6]:
+        results.append(a.step(depth))
+        states.append(json.loads(json.dumps(a.state().to_json())))
+    assert states[2]["frames"] == 3 and len(states[2]["pose"]) == 26
+    b = Tracker(cfg)
+    b.restore(TrackerState.from_json(states[2]))
+    for depth, want in zip(frames[3:6], results[3:6]):
+        got = b.step(depth)
+        assert got.status == want.status and torch.equal(got.pose, want.pose)
+    assert b.state() == a.state()
+    # without the state (a fresh tracker from frame 3's pose) the draws and so the poses differ
+    c = Tracker(cfg)
+    c.reset(a.model.clamp(torch.tensor(states[2]["pose"])))
+    assert not torch.equal(c.step(frames[3]).pose, results[3].pose)
+
+
 @pytest.mark.parametrize("frame", [
     np.full((240, 320), np.nan, np.float32),
     np.zeros((120, 160), np.float32),

@@ -5,6 +5,7 @@
     tracker.calibrate_scale(first_frames)            # TrackerConfig(scale="auto"): the user's hand size
     result = tracker.step(depth)                     # FrameResult: pose, joints, cost, status, timings
     for result in tracker.track(frames, pipelined=True): ...   # next frame prepared during the optimizer
+    saved = tracker.state(); ...; tracker.restore(saved)   # TrackerState: pose, previous, lost, frames, scale
 
 A frame without a hand, or garbage (NaN, all zeros, wrong size), never raises from ``step``: the
 result says ``empty`` (no hand) or ``lost`` (a hand the tracker cannot explain), the last pose is kept,
@@ -39,6 +40,48 @@ STATUSES = ("tracking", "reinitialized", "lost", "empty")
 
 class NoHandForScale(ValueError):
     """The frames given to the scale estimate show no hand the tracker can fit."""
+
+
+def frame_seed(seed: int, index: int) -> int:
+    """The seed of the random generator of a tracker's frame ``index`` (counted from its last reset):
+    a hash of (seed, index), so a frame's draws depend on no earlier frame and the tracker's state
+    between frames is only what ``TrackerState`` holds.  32 bits: torch's CPU generator keeps no more
+    of a seed."""
+    return int(np.random.SeedSequence([seed % 2**64, index]).generate_state(1)[0])
+
+
+@dataclass(frozen=True)
+class TrackerState:
+    """What a tracker carries from one frame to the next (``Tracker.state()`` / ``Tracker.restore``).
+
+    pose, previous: 26 floats each (the float32 values exactly, as Python floats) or None;
+    lost: whether the last frame lost the hand; frames: frames stepped since the last reset (the next
+    frame's random seed, ``frame_seed``); scale: the model's global scale (an estimated one included).
+    Plain numbers, so JSON carries it exactly (``to_json`` / ``from_json``)."""
+
+    pose: tuple | None
+    previous: tuple | None
+    lost: bool
+    frames: int
+    scale: float
+
+    def to_json(self) -> dict:
+        return {"pose": None if self.pose is None else list(self.pose),
+                "previous": None if self.previous is None else list(self.previous),
+                "lost": self.lost, "frames": self.frames, "scale": self.scale}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "TrackerState":
+        vec = lambda v: None if v is None else tuple(float(x) for x in v)  # noqa: E731
+        state = cls(vec(d["pose"]), vec(d["previous"]), bool(d["lost"]), int(d["frames"]), float(d["scale"]))
+        for name in ("pose", "previous"):
+            v = getattr(state, name)
+            if v is not None and (len(v) != 26 or not all(math.isfinite(x) for x in v)):
+                raise ValueError(f"tracker state: {name} must be 26 finite numbers or null")
+        if state.frames < 0 or not (math.isfinite(state.scale) and state.scale > 0):
+            raise ValueError(f"tracker state: frames must be >= 0 and scale positive, got {state.frames}, "
+                             f"{state.scale}")
+        return state
 
 
 # the default preset's optimizer (configs/default.yaml; tests/test_tracker.py holds the two equal)
@@ -102,7 +145,8 @@ class TrackerConfig:
     motion_prediction: 0 (the paper) centres the particles on the last pose; a > 0 centres them on
         ``last + a * (last - previous)`` (constant-velocity extrapolation, not in the paper), keeping the
         last pose itself as one unperturbed particle.
-    seed: the tracker's random generator seed (same seed, same input -> same poses).
+    seed: the tracker's random seed (same seed, same input -> same poses); frame k after a reset draws
+        from a generator seeded with ``frame_seed(seed, k)``.
     """
 
     scale: float | str = 1.0
@@ -155,13 +199,15 @@ class FrameResult:
 
 class _Prepared(NamedTuple):
     """A frame ready for the optimizer: observation, detected fingers, finger-based seeds (M, 26) or None,
-    stage timings so far (ms), and its start time (perf_counter)."""
+    stage timings so far (ms), its start time (perf_counter) and the frame's random generator (the
+    sampling drew from it, the optimizer draws on)."""
 
     obs: Observation
     fingers: list
     seeds: torch.Tensor | None
     timings: dict
     t0: float
+    generator: torch.Generator
 
 
 class Tracker:
@@ -187,10 +233,10 @@ class Tracker:
         if self.config.baseline not in (None, "forth"):
             raise ValueError(f"baseline must be None or 'forth', got {self.config.baseline!r}")
         self._build_optimizer()
-        self.generator = torch.Generator().manual_seed(self.config.seed)
         self.pose: torch.Tensor | None = None
         self.previous: torch.Tensor | None = None  # the pose before ``pose`` (motion prediction)
         self.lost = True
+        self.frames = 0  # frames stepped since the last reset: the next frame's seed is frame_seed(seed, frames)
 
     def _build_optimizer(self) -> None:
         self.optimizer = ForthOptimizer(self.model, self.config.forth) if self.config.baseline == "forth" \
@@ -202,10 +248,29 @@ class Tracker:
         scale = round(float(scale) / 0.005) * 0.005
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be a positive number, got {scale!r}")
+        self._use_scale(scale)
+        self.reset(None)
+
+    def _use_scale(self, scale: float) -> None:
         self.model = self.model.with_scale(scale)
         self._build_optimizer()
         self.scale_pending = False
-        self.reset(None)
+
+    def state(self) -> TrackerState:
+        """The state after the last frame: with the config, all that the next frame's result depends on."""
+        vec = lambda t: None if t is None else tuple(t.tolist())  # noqa: E731  (float32 -> exact floats)
+        return TrackerState(vec(self.pose), vec(self.previous), bool(self.lost), int(self.frames),
+                            float(self.model.scale))
+
+    def restore(self, state: TrackerState) -> None:
+        """Continue from ``state`` (``state()`` of a tracker with the same config): the next frame's result
+        is bit for bit the one that tracker would have given.  The scale is taken as it is (no estimate,
+        no rounding); a compiled optimizer compiles once for a scale it has not seen."""
+        if state.scale != self.model.scale or self.scale_pending:
+            self._use_scale(state.scale)
+        vec = lambda v: None if v is None else torch.tensor(v, dtype=torch.float32)  # noqa: E731
+        self.pose, self.previous = vec(state.pose), vec(state.previous)
+        self.lost, self.frames = bool(state.lost), int(state.frames)
 
     def calibrate_scale(self, frames, camera: Camera | None = None, progress=None) -> ScaleEstimate:
         """Estimate the hand's global scale from ``frames`` (depth maps, the first
@@ -227,7 +292,7 @@ class Tracker:
         self.pose = pose
         self.previous = None
         self.lost = pose is None
-        self.generator = torch.Generator().manual_seed(self.config.seed)
+        self.frames = 0
 
     def _keep(self, status: str, timings: dict, obs=None, fingers=()) -> FrameResult:
         pose = self.pose if self.pose is not None else torch.full((26,), float("nan"))
@@ -249,7 +314,13 @@ class Tracker:
             raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
         if self.scale_pending:
             self._calibrate_or_wait([depth], camera)
-        return self._optimize(self._prepare(depth, camera, self.pose, self.lost, self.generator))
+        return self._optimize(self._prepare(depth, camera, self.pose, self.lost, self._next_generator()))
+
+    def _next_generator(self) -> torch.Generator:
+        """The next frame's random generator (counted into ``frames``)."""
+        g = torch.Generator().manual_seed(frame_seed(self.config.seed, self.frames))
+        self.frames += 1
+        return g
 
     def track(self, frames, camera: Camera | None = None, pipelined: bool = False):
         """Track an iterable of depth frames; yields one FrameResult per frame, in order.
@@ -258,8 +329,8 @@ class Tracker:
         thread while frame t's optimizer runs on a worker thread (the compiled optimizer releases the
         GIL), with torch on one intra-op thread so the two stages share the two cores without
         oversubscribing them.  Two things differ from ``step``: frame t+1's forearm cut comes from the
-        pose of frame t-1 (the latest known when it is prepared), and the point sampling draws from its
-        own generator (seed + 1), so the poses are as good but not identical.  torch.compile guards on
+        pose of frame t-1 (the latest known when it is prepared), so the poses are as good but not
+        identical (each frame draws from its own generator, as in ``step``).  torch.compile guards on
         the thread count, so the first pipelined frame after sequential ones compiles the optimizer
         again (once per configuration).  ``benchmarks/bench_tracker.py`` times both.
         """
@@ -274,7 +345,6 @@ class Tracker:
             return
         from concurrent.futures import ThreadPoolExecutor
 
-        sampling = torch.Generator().manual_seed(self.config.seed + 1)
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
@@ -282,7 +352,7 @@ class Tracker:
                 running = None
                 pose, lost = self.pose, self.lost
                 for depth in frames:
-                    prep = self._prepare(depth, camera, pose, lost, sampling)
+                    prep = self._prepare(depth, camera, pose, lost, self._next_generator())
                     if running is not None:
                         yield running.result()
                     pose, lost = self.pose, self.lost  # after frame t-1: what frame t+1 is prepared with
@@ -315,7 +385,7 @@ class Tracker:
         t1 = time.perf_counter()
         timings["preprocess"] = (t1 - t0) * 1e3
         if obs.empty:
-            return _Prepared(obs, [], None, timings, t0)
+            return _Prepared(obs, [], None, timings, t0, generator)
         fingers, seeds = [], None
         if cfg.finger_init or pose is None:
             fingers = detect_fingers(obs, cfg.fingers)
@@ -330,7 +400,7 @@ class Tracker:
             if hyp is not None:
                 seeds = hyp.thetas[: cfg.max_init_hypotheses]
         timings["init"] = (time.perf_counter() - t2) * 1e3
-        return _Prepared(obs, fingers, seeds, timings, t0)
+        return _Prepared(obs, fingers, seeds, timings, t0, generator)
 
     def _optimize(self, prep: "_Prepared") -> FrameResult:
         """The optimizer on a prepared frame, from the tracker's current pose; updates the tracker."""
@@ -354,11 +424,11 @@ class Tracker:
         centre = start
         if cfg.motion_prediction > 0 and self.previous is not None and self.pose is not None and not self.lost:
             centre = self.model.clamp(start + cfg.motion_prediction * (start - self.previous))
-        particles = init_particles(self.model, centre, n, self.generator, seeds=use_seeds, seed_fraction=fraction)
+        particles = init_particles(self.model, centre, n, prep.generator, seeds=use_seeds, seed_fraction=fraction)
         if centre is not start and n > 1:
             particles[1] = start  # the last pose stays a candidate: prediction can only add
         ot = ObservationTensors.from_observation(obs)
-        res = self.optimizer(ot, particles, self.generator)
+        res = self.optimizer(ot, particles, prep.generator)
         t4 = time.perf_counter()
         timings["optimize"] = (t4 - t3) * 1e3
 
