@@ -12,12 +12,14 @@ The ``.db3`` writer stores sensor options as text with six decimals, so a depth 
 (0.12 mm at 1.15 m, under one 0.125 mm count). Pass ``depth_unit_mm`` to use the camera's exact unit.
 
 A recording plays at full speed (``set_real_time(False)``, set before the pipeline starts: every frame,
-none dropped, as fast as they are read). A live camera delivers its newest frame to each read; frames that arrive while the tracker works
-are skipped, and the frame numbers show the gaps.
+none dropped, as fast as they are read), or with ``real_time=True`` at its recorded pace, as the camera
+delivered it. A live camera (or a real-time play) runs at its own rate whatever the reader does: wrap it
+in :class:`torchhand.data.live.NewestFrame` to always track the newest frame (``torchhand track`` does).
 """
 from __future__ import annotations
 
 import math
+import time
 import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -89,12 +91,16 @@ class RealSenseSource:
     ``camera`` (the depth stream's intrinsics) and ``depth_unit_mm`` are known once it is open. A recording
     ends after its last frame; a live stream runs until :meth:`close` (or leaving the ``with`` block, or
     breaking out of the loop). Either is iterated once: the pipeline stops when the loop ends. ``live``
-    tells which; ``source`` is the recording's path or the device's name and serial number.
+    tells which; ``real_time`` whether frames come at the camera's pace (live, or a recording played with
+    ``real_time=True``) rather than as fast as they are read; ``source`` is the recording's path or the
+    device's name and serial number.
     """
 
-    def __init__(self, path=None, depth_unit_mm: float | None = None, timeout_s: float = 5.0):
+    def __init__(self, path=None, depth_unit_mm: float | None = None, timeout_s: float = 5.0,
+                 real_time: bool = False):
         rs = _rs()
         self.live = path is None
+        self.real_time = self.live or bool(real_time)
         self._timeout_ms = int(timeout_s * 1000)
         cfg = rs.config()
         if self.live:
@@ -118,7 +124,7 @@ class RealSenseSource:
         cfg.enable_stream(rs.stream.depth, rs.format.z16, 0)  # 0: any frame rate
         self._pipe = rs.pipeline()
         try:
-            if not self.live:
+            if not self.real_time:
                 # before start: switched after it, playback has already begun in real time and loses the
                 # first frame in about one play in five (.db3) or nine in ten (.bag); resolve() hands out the
                 # playback device that start() then uses
@@ -134,7 +140,7 @@ class RealSenseSource:
         self._playback = None
         if not self.live:
             self._playback = device.as_playback()
-            if self._playback.is_real_time():
+            if self._playback.is_real_time() and not self.real_time:
                 self._playback.set_real_time(False)
         self.camera = _camera_of(profile.get_stream(rs.stream.depth), self.source)
         if depth_unit_mm is None:
@@ -194,28 +200,35 @@ class RealSenseSource:
         return f"RealSenseSource({self.source!r}, {kind}, {self.camera}, {self.depth_unit_mm:.6g} mm/count)"
 
 
-def open_realsense(path=None, depth_unit_mm: float | None = None, timeout_s: float = 5.0) -> RealSenseSource:
+def open_realsense(path=None, depth_unit_mm: float | None = None, timeout_s: float = 5.0,
+                   real_time: bool = False) -> RealSenseSource:
     """Open the first connected RealSense camera (``path=None``) or play a ``.bag`` / ``.db3`` recording.
 
     Args:
         path: the recording; None = live from the first connected device.
         depth_unit_mm: mm per raw count; None = the depth sensor's (recorded) depth scale x 1000.
         timeout_s: how long to wait for a frame before raising :class:`RealSenseError`.
+        real_time: play a recording at its recorded pace (as a live camera delivers frames, dropped by a
+            reader that falls behind) instead of every frame as fast as it is read.
 
     Raises :class:`RealSenseError` when pyrealsense2 is missing ("pip install 'torchhand[realsense]'") or no
     device is connected ("no RealSense device found"), :class:`DatasetError` (path in the message) for a
     missing, non-recording or unreadable file.
     """
-    return RealSenseSource(path, depth_unit_mm, timeout_s)
+    return RealSenseSource(path, depth_unit_mm, timeout_s, real_time)
 
 
 def write_recording(path, frames: Sequence[np.ndarray], camera: Camera, depth_unit_mm: float,
-                    fps: int = 30) -> Path:
+                    fps: int = 30, paced: bool = False) -> Path:
     """Record raw depth frames as a RealSense recording, through a pyrealsense2 software device.
 
     ``frames``: uint16 ``(H, W)`` counts (e.g. a camera's 16-bit PNGs), ``camera``: their intrinsics (size
     ``H x W``), ``depth_unit_mm``: mm per count. Frames get the numbers 1, 2, ... and timestamps 1000/fps ms
-    apart. ``path`` must end in :func:`recording_suffix` (``.db3`` from librealsense 2.56, ``.bag`` before).
+    apart. ``paced``: hand them to the recorder 1/fps apart in wall time, as a camera would: the recorder
+    stores when each frame arrived and a real-time play (``open_realsense(path, real_time=True)``) follows
+    that, so it replays a live camera at ``fps`` (unpaced, the frames arrive together and a real-time play
+    delivers them in one burst). ``path`` must end in :func:`recording_suffix` (``.db3`` from librealsense
+    2.56, ``.bag`` before).
     """
     rs = _rs()
     path = Path(path)
@@ -248,6 +261,7 @@ def write_recording(path, frames: Sequence[np.ndarray], camera: Camera, depth_un
     sensor.open(profile)
     sensor.start(lambda frame: None)
     vprofile = profile.as_video_stream_profile()
+    start = time.perf_counter()
     for i, f in enumerate(frames):
         frame = rs.software_video_frame()
         frame.pixels = np.ascontiguousarray(f)
@@ -257,6 +271,8 @@ def write_recording(path, frames: Sequence[np.ndarray], camera: Camera, depth_un
         frame.depth_units = depth_unit_mm / 1000.0
         frame.profile = vprofile
         sensor.on_video_frame(frame)
+        if paced:
+            time.sleep(max(0.0, start + (i + 1) / fps - time.perf_counter()))
     sensor.stop()
     sensor.close()
     del recorder  # the file is complete once the recorder is gone
