@@ -37,11 +37,11 @@ def one_thread():
 
 @pytest.fixture
 def interrupted_track():
-    """``run(args, out) -> (returncode, stderr)``: ``torchhand <args>`` in a fresh process (one thread, the
-    system allocator), sent SIGINT once ``out`` (the JSONL) holds two lines; fails if no frame is tracked
-    within 120 s or the process ends before the signal."""
+    """``run(args, out, signals=(SIGINT,)) -> (returncode, stderr)``: ``torchhand <args>`` in a fresh process
+    (one thread, the system allocator), sent ``signals`` one after the other once ``out`` (the JSONL) holds two
+    lines; fails if no frame is tracked within 120 s or the process ends before the signal."""
 
-    def run(args, out: Path):
+    def run(args, out: Path, signals=(signal.SIGINT,)):
         env = dict(os.environ, TORCHHAND_MALLOC="system", OMP_NUM_THREADS="1",
                    PYTHONPATH=str(Path(__file__).parents[1]))
         proc = subprocess.Popen([sys.executable, "-m", "torchhand.cli", *args], env=env, stderr=subprocess.PIPE,
@@ -52,7 +52,8 @@ def interrupted_track():
                 assert proc.poll() is None, proc.stderr.read()
                 assert time.monotonic() < deadline, "no frames tracked within 120 s"
                 time.sleep(0.1)
-            proc.send_signal(signal.SIGINT)
+            for sig in signals:
+                proc.send_signal(sig)
             _, err = proc.communicate(timeout=60)
         finally:
             if proc.poll() is None:

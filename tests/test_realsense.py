@@ -196,3 +196,59 @@ def test_ctrl_c_stops_cleanly_with_every_tracked_frame_written(tmp_path, tiny_co
     assert [l["frame"] for l in lines] == list(range(len(lines)))
     assert [l["source_frame"] for l in lines] == list(range(1, len(lines) + 1))
     assert f"{len(lines)} frames, stopped by Ctrl-C" in err
+
+
+@needs_rs
+def test_real_time_tracks_the_newest_frame_and_counts_the_dropped(tmp_path, capsys):
+    """A recording made at 100 frames/s in wall time and played at that pace (`--real-time`) is a live
+    camera faster than the tracker: each frame tracked is the newest delivered, never a queued one; the
+    frames between are dropped and counted, per line (within the device's frame-number gaps) and in the
+    summary (received = tracked + dropped); arrival to result stays one frame period plus the step."""
+    import re
+
+    import torch
+
+    from torchhand.data.realsense import recording_suffix, write_recording
+
+    fps, count = 100, 200
+    small = [_raw(p)[::4, ::4] for p in PNGS]
+    rec = write_recording(tmp_path / f"live{recording_suffix()}", [small[i % 2] for i in range(count)],
+                          Camera.sr305().scaled(0.25), SR305_UNIT_MM, fps=fps, paced=True)
+    cfg = tmp_path / "fast.yaml"
+    cfg.write_text("optim:\n  step: lm\n  particles: 8\n  generations: 2\n  icp_steps: 1\n  clusters: 1\n"
+                   "  compile: false\n")
+    common = ["--config", str(cfg), "--scale", "1.15", "--threads", "1"]
+    out = tmp_path / "poses.jsonl"
+    threads = torch.get_num_threads()
+    try:
+        # a process's first step pays seconds of one-off costs, during which a live run only drops frames
+        assert main(["track", str(DATA / "realsense" / "sr305_160x120.bag"), "--out", str(tmp_path / "w.jsonl"),
+                     *common]) == 0
+        capsys.readouterr()
+        assert main(["track", str(rec), "--real-time", "--out", str(out), *common]) == 0
+    finally:
+        torch.set_num_threads(threads)
+    err = capsys.readouterr().err
+    lines = [json.loads(l) for l in out.read_text().splitlines()]
+    dropped = [l["dropped"] for l in lines]
+    numbers = [l["source_frame"] for l in lines]
+    total, received = (int(x) for x in re.search(r"(\d+) of (\d+) dropped", err).groups())
+    period = 1000 / fps
+    step = np.median([l["timings_ms"]["total"] for l in lines])
+    assert step > 2 * period, "the premise: a tracker slower than the camera"
+    # the last frame is handed out when the recording ends: nothing dropped after it
+    assert len(lines) + sum(dropped) == len(lines) + total == received
+    assert 5 <= len(lines) < count / 2 and total > len(lines)
+    assert numbers == sorted(numbers) and numbers[-1] == count
+    # frames dropped between two tracked ones were delivered: the device's numbers skip at least as many
+    # (more when the pipeline's own one-frame queue replaced a frame the reader had not taken yet)
+    gaps = [b - a - 1 for a, b in zip(numbers, numbers[1:])]
+    assert all(d <= g for d, g in zip(dropped[1:], gaps))
+    assert sum(gaps) - sum(dropped[1:]) <= 0.1 * sum(gaps)
+    # the frame taken when the tracker is ready is at most one period old; the last one waits once the
+    # recording has ended, so it is left out
+    age = [l["latency_ms"] - l["timings_ms"]["total"] for l in lines[1:-1]]
+    assert max(age) < period + 25 and np.median(age) < period + 5, age
+    print(f"{len(lines)} tracked, {total} of {received} dropped; step median {step:.1f} ms, latency median "
+          f"{np.median([l['latency_ms'] for l in lines[1:-1]]):.1f} ms, age median {np.median(age):.1f} max "
+          f"{max(age):.1f} ms (period {period:.0f} ms)")

@@ -2,12 +2,16 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
+import os
 import signal
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 
 def _add_bool(p, name: str, default: bool, help: str):
@@ -285,18 +289,35 @@ def cmd_eval_acquisition(a) -> int:
     return 0
 
 
-def _track_input(a):
-    """``torchhand track``'s frames: ``(frames, count, camera, source)``. ``frames`` yields ``(depth (H, W) mm,
-    extra JSONL fields)``; ``count`` is None for a RealSense stream (a live camera has no end, a recording's
-    length is known once played), ``source`` the open RealSense stream (to close) or None."""
+class _Input(NamedTuple):
+    """``torchhand track``'s frames. ``frames`` yields ``(depth (H, W) mm, extra JSONL fields, arrival)``
+    from frame ``start`` on; arrival is the ``time.perf_counter()`` of a live frame's arrival, else None.
+    ``count``: the input's frames, None for a RealSense stream (a live camera has no end, a recording's
+    length is known once played). ``source``: what to close (the RealSense stream or the live reader) or
+    None. ``run``: what identifies the input in the run record (``_run_record``)."""
+
+    frames: Iterator
+    count: int | None
+    camera: object
+    source: object
+    run: dict
+
+
+def _track_input(a, start: int = 0) -> _Input:
+    """The frames of ``a.input`` (or the live camera) from frame ``start`` on (``_Input``). A live camera
+    and ``--real-time`` are read through ``NewestFrame``: every frame read is the newest delivered, and
+    the extra fields count the ones dropped before it."""
     from .data.depth_io import read_depth_sequence
     from .data.realsense import RECORDING_SUFFIXES, is_recording, open_realsense
     from .sensing.camera import Camera
 
     if a.input is None and a.camera != "realsense":
         raise ValueError("give an INPUT to track, or --camera realsense for a connected RealSense camera")
+    if a.real_time and not (a.input is None or is_recording(a.input)):
+        raise ValueError(f"{a.input}: --real-time plays a {' / '.join(RECORDING_SUFFIXES)} recording at its "
+                         "recorded pace; folders and stacks are tracked frame by frame")
     if a.input is None or is_recording(a.input):
-        src = open_realsense(a.input, depth_unit_mm=a.depth_unit)
+        src = open_realsense(a.input, depth_unit_mm=a.depth_unit, real_time=a.real_time)
         cam = src.camera
         if a.camera not in (None, "realsense"):
             try:
@@ -309,8 +330,17 @@ def _track_input(a):
                 raise
         print(f"{src.source}: {cam.width}x{cam.height}, fx {cam.fx:.2f} fy {cam.fy:.2f} cx {cam.cx:.2f} "
               f"cy {cam.cy:.2f} px, {src.depth_unit_mm:.6g} mm per count", file=sys.stderr)
-        frames = ((f.depth, {"source_frame": f.number, "timestamp_ms": round(f.timestamp_ms, 3)}) for f in src)
-        return frames, None, cam, src
+        run = {"input": "realsense camera" if a.input is None else str(Path(a.input).resolve()), "frames": None,
+               "camera": _camera_record(cam), "depth_unit_mm": src.depth_unit_mm}
+        extra = lambda f: {"source_frame": f.number, "timestamp_ms": round(f.timestamp_ms, 3)}  # noqa: E731
+        if src.real_time:
+            from .data.live import NewestFrame
+
+            live = NewestFrame(src)
+            frames = ((f.frame.depth, {**extra(f.frame), "dropped": f.dropped}, f.arrived) for f in live)
+            return _Input(frames, None, cam, live, run)
+        frames = itertools.islice(((f.depth, extra(f), None) for f in src), start, None)
+        return _Input(frames, None, cam, src, run)
     if a.camera == "realsense":
         raise ValueError(f"{a.input}: --camera realsense reads a connected camera (no INPUT) or a "
                          f"{' / '.join(RECORDING_SUFFIXES)} recording")
@@ -321,7 +351,13 @@ def _track_input(a):
     cam = input_camera(a.input, a.camera, w, h)
     if (cam.width, cam.height) != (w, h):
         raise SystemExit(f"camera {a.camera} is {cam.width}x{cam.height} but the frames are {w}x{h}")
-    return ((seq[i], {}) for i in range(len(seq))), len(seq), cam, None
+    run = {"input": str(Path(a.input).resolve()), "frames": len(seq), "camera": _camera_record(cam),
+           "depth_unit_mm": a.depth_unit}
+    return _Input(((seq[i], {}, None) for i in range(start, len(seq))), len(seq), cam, None, run)
+
+
+def _camera_record(cam) -> list:
+    return [cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height]
 
 
 def _calibrate_scale(tracker, frames, cam, source):
@@ -333,7 +369,7 @@ def _calibrate_scale(tracker, frames, cam, source):
     head = list(itertools.islice(frames, k))
     print(f"torchhand: estimating the hand scale from the first {len(head)} frames", file=sys.stderr)
     try:
-        est = tracker.calibrate_scale([d for d, _ in head], cam,
+        est = tracker.calibrate_scale([d for d, *_ in head], cam,
                                       progress=lambda r, x: print(f"  round {r + 1}: {x:.3f}", file=sys.stderr))
     except ValueError as e:
         raise SystemExit(f"{source or 'camera'}: {e}; pass --scale") from None
@@ -341,26 +377,116 @@ def _calibrate_scale(tracker, frames, cam, source):
     return itertools.chain(head, frames)
 
 
+class _Interrupted(KeyboardInterrupt):
+    """A second SIGINT or SIGTERM while ``track`` finishes its frame: stop at once (``signum``: which)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
 class _StopOnInterrupt:
-    """Within the block the first Ctrl-C (SIGINT) sets ``stop`` and lets the current frame finish; a second
-    one interrupts at once. Outside the main thread (no signal handlers there) Ctrl-C behaves as usual."""
+    """Within the block the first Ctrl-C (SIGINT) or SIGTERM sets ``stop`` (``signal``: which) and lets the
+    current frame finish; a second one of either raises ``_Interrupted`` at once. Outside the main thread
+    (no signal handlers there) both behave as usual."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
     def __init__(self):
         self.stop = False
+        self.signal: int | None = None
 
-    def _handle(self, signum, frame):
-        self.stop = True
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    def _first(self, signum, frame):
+        self.stop, self.signal = True, signum
+        for s in self.SIGNALS:
+            signal.signal(s, self._second)
+
+    def _second(self, signum, frame):
+        raise _Interrupted(signum)
+
+    @property
+    def reason(self) -> str:
+        return "Ctrl-C" if self.signal == signal.SIGINT else signal.Signals(self.signal).name
 
     def __enter__(self):
-        self._old = None
+        self._old = {}
         if threading.current_thread() is threading.main_thread():
-            self._old = signal.signal(signal.SIGINT, self._handle)
+            self._old = {s: signal.signal(s, self._first) for s in self.SIGNALS}
         return self
 
     def __exit__(self, *exc):
-        if self._old is not None:
-            signal.signal(signal.SIGINT, self._old)
+        for s, handler in self._old.items():
+            signal.signal(s, handler)
+
+
+class _JsonLines:
+    """``track --out``: each line reaches the file in one write call, unbuffered, so a run that stops,
+    crashes or is killed leaves whole lines of every frame tracked (a kill in mid-write can at worst cut
+    the last line short, which ``--resume`` drops). ``-`` writes to stdout."""
+
+    def __init__(self, path: str, append: bool = False):
+        self._fd = None
+        if path != "-":
+            self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | (os.O_APPEND if append else os.O_TRUNC), 0o644)
+
+    def write(self, record: dict) -> None:
+        text = json.dumps(record) + "\n"
+        if self._fd is None:
+            sys.stdout.write(text)
+            sys.stdout.flush()
+            return
+        data = text.encode()
+        while data:  # one call; a regular file writes less only when the disk is full or a quota is hit
+            data = data[os.write(self._fd, data):]
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+# JSONL fields that differ between two runs of the same frames: a resumed run's lines equal an
+# uninterrupted run's in every other field
+TIMING_FIELDS = ("timings_ms", "latency_ms")
+
+
+def _resume_lines(path) -> tuple[list[dict], int]:
+    """The frames an interrupted ``track --out`` file holds and the byte length of its whole lines. A last
+    line without its newline was cut short in mid-write (or its newline was): it is dropped, and tracked
+    again. Anything else that is not a frame line of ``track`` (in order from frame 0) is refused."""
+    data = Path(path).read_bytes()
+    end = data.rfind(b"\n") + 1
+    lines = []
+    for k, raw in enumerate(data[:end].split(b"\n")[:-1]):
+        try:
+            line = json.loads(raw)
+        except ValueError:
+            line = None
+        if not isinstance(line, dict) or line.get("frame") != k or "state" not in line:
+            raise ValueError(f"{path}: line {k + 1} is not frame {k} of a `torchhand track` output; cannot --resume")
+        lines.append(line)
+    return lines, end
+
+
+def _differences(old, new, prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ between two JSON values."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        return [d for k in sorted(set(old) | set(new))
+                for d in _differences(old.get(k), new.get(k), f"{prefix}.{k}" if prefix else k)]
+    return [] if old == new else [prefix or "value"]
+
+
+def _run_record(inp: _Input, cfg, a) -> dict:
+    """What the output of a run depends on, written into its first line and compared by --resume: the
+    input, its camera and depth unit, the tracker config (scale and seed included), --reset-every and
+    the torchhand version. Not --overlay or --rerun, which do not change the poses, nor --threads (a
+    different count can change the last bits of a sum; resume with the same one for identical lines)."""
+    from dataclasses import asdict
+
+    from . import __version__
+
+    run = {"torchhand": __version__, **inp.run, "reset_every": a.reset_every, "config": asdict(cfg)}
+    return json.loads(json.dumps(run))  # tuples as lists: what reading it back gives
 
 
 def cmd_track(a) -> int:
@@ -372,6 +498,11 @@ def cmd_track(a) -> int:
     except (RealSenseError, RerunMissing) as e:  # no camera, no pyrealsense2, a stalled stream; no rerun-sdk
         print(f"torchhand: error: {e}", file=sys.stderr)
         return 2
+    except _Interrupted as e:  # the shell's convention for a process ended by a signal: 128 + its number
+        name = "Ctrl-C" if e.signum == signal.SIGINT else signal.Signals(e.signum).name
+        print(f"torchhand: interrupted by a second {name}; every frame tracked before it is in {a.out}",
+              file=sys.stderr)
+        return 128 + e.signum
 
 
 def _track(a) -> int:
@@ -379,30 +510,58 @@ def _track(a) -> int:
     import numpy as np
     from tqdm import tqdm
 
+    from .data.live import NewestFrame
     from .eval.fit_quality import fit_quality
-    from .tracker import Tracker
+    from .tracker import Tracker, TrackerState
     from .viz.plots import overlay
 
     if a.reset_every is not None and a.reset_every < 1:
         raise ValueError(f"--reset-every must be >= 1 (frames), got {a.reset_every}")
+    kept, end = [], 0  # --resume: the frames OUT holds, and the bytes of their lines
+    if a.resume:
+        if a.out == "-" or a.input is None or a.real_time:
+            raise ValueError("--resume continues tracking a recorded INPUT into an --out file (not stdout, "
+                             "not a live camera or --real-time)")
+        if a.rerun or (a.overlay or "").endswith(".mp4"):
+            raise ValueError("--resume appends to --out: it cannot continue a --rerun recording or an .mp4 "
+                             "overlay (an overlay folder is continued)")
+        if Path(a.out).is_file():
+            kept, end = _resume_lines(a.out)
     _threads(a.threads)
-    frames, count, cam, source = _track_input(a)
+    inp = _track_input(a, start=len(kept))
+    frames, count, cam, source = inp.frames, inp.count, inp.camera, inp.source
     w, h = cam.width, cam.height
     from dataclasses import replace
 
     out, writer, rlog = None, None, None
-    times, statuses, n, skipped, last_number = [], {}, 0, 0, None
+    times, statuses, n, dropped = [], {}, 0, 0
     try:
         # --segmentation defaults to geometric here: a depth sequence from a camera has no wristband gap
         cfg = replace(_tracker_config(a, "default.yaml"), scale=a.scale)
         tracker = Tracker(cfg)
+        run = _run_record(inp, cfg, a)
+        if kept:
+            if not isinstance(kept[0].get("run"), dict):
+                raise ValueError(f"{a.out}: its first line has no run record (written by an older torchhand); "
+                                 "cannot --resume")
+            diff = _differences(kept[0]["run"], run)
+            if diff:
+                raise ValueError(f"{a.out} was written by another run ({', '.join(diff)} differ): --resume "
+                                 "continues the same command; without --resume, track starts over")
+            # the state after OUT's last frame: the tracker goes on as if it had never stopped
+            tracker.restore(TrackerState.from_json(kept[-1]["state"]))
+            cut = Path(a.out).stat().st_size > end
+            print(f"torchhand: resuming {a.out} after its frame {len(kept) - 1}"
+                  + (" (its last line, cut short, dropped)" if cut else ""), file=sys.stderr)
         if a.rerun:
             from .viz.rerun_log import RerunLog
 
             rlog = RerunLog(a.rerun, cam, tracker.model.sphere_names)
         if tracker.scale_pending:
             frames = _calibrate_scale(tracker, frames, cam, a.input)
-        out = open(a.out, "w") if a.out != "-" else sys.stdout
+        if kept:
+            os.truncate(a.out, end)
+        out = _JsonLines(a.out, append=bool(kept))
         odir = None
         if a.overlay:
             if a.overlay.endswith(".mp4"):
@@ -410,30 +569,32 @@ def _track(a) -> int:
             else:
                 odir = Path(a.overlay)
                 odir.mkdir(parents=True, exist_ok=True)
-        bar = tqdm(total=count, desc="track", unit="frame")
+        bar = tqdm(total=count, initial=len(kept), desc="track", unit="frame")
         with _StopOnInterrupt() as interrupt:
-            for i, (depth, extra) in enumerate(frames):
+            for i, (depth, extra, arrived) in enumerate(frames, len(kept)):
                 if a.reset_every is not None and i % a.reset_every == 0:
                     tracker.reset(None)  # forget the pose: this frame starts from finger detection alone
                 t0 = time.perf_counter()
                 r = tracker.step(depth, cam)
-                times.append(time.perf_counter() - t0)
+                t1 = time.perf_counter()
+                times.append(t1 - t0)
                 statuses[r.status] = statuses.get(r.status, 0) + 1
                 line = r.to_json(i)
                 line.update(extra)
+                if arrived is not None:  # a live frame: from its arrival to its result
+                    line["latency_ms"] = round((t1 - arrived) * 1e3, 3)
                 line.update(fit_quality(tracker.model, r.pose, r.observation))
                 line["fingers"] = [{"kind": f.kind, "confidence": round(float(f.confidence), 3),
                                     "tip": [round(float(x), 2) for x in f.tip]} for f in r.fingers]
-                out.write(json.dumps(line) + "\n")
-                out.flush()  # a stopped or killed run keeps every frame tracked so far
+                line["state"] = tracker.state().to_json()  # exact: what --resume restores
+                if i == 0:
+                    line["run"] = run
+                out.write(line)
                 n += 1
                 postfix = dict(fps=f"{1 / np.median(times):.1f}", status=r.status)
-                if "source_frame" in extra:
-                    # frames the camera delivered while the tracker worked on the previous one
-                    if last_number is not None:
-                        skipped += max(0, extra["source_frame"] - last_number - 1)
-                    last_number = extra["source_frame"]
-                    postfix["skipped"] = skipped
+                if "dropped" in extra:  # live: frames that arrived while the tracker worked, never tracked
+                    dropped += extra["dropped"]
+                    postfix["dropped"] = dropped
                 bar.update(1)
                 bar.set_postfix(**postfix)
                 c = None
@@ -458,15 +619,21 @@ def _track(a) -> int:
             writer.release()
         if rlog is not None:
             rlog.close()
-        if out is not None and out is not sys.stdout:
+        if out is not None:
             out.close()
     from .allocator import allocation
 
+    if n == 0 and kept and not interrupt.stop:
+        print(f"torchhand: {a.out} already holds every frame ({len(kept)})", file=sys.stderr)
+        return 0
     if n == 0 and not interrupt.stop:
         raise SystemExit(f"{a.input}: no frames")
     fps = f"{1 / np.median(times):.1f} FPS (median)" if times else "no FPS"
-    stopped = ", stopped by Ctrl-C" if interrupt.stop else ""
-    print(f"{n} frames{stopped}, {fps}, statuses {statuses}, allocation {allocation()}", file=sys.stderr)
+    stopped = f", stopped by {interrupt.reason}" if interrupt.stop else ""
+    if isinstance(source, NewestFrame):  # those replaced after the last frame tracked included
+        stopped += f", {source.dropped} of {source.received} dropped (live: the newest frame is tracked)"
+    frames_text = f"{n} more frames (resumed after frame {len(kept) - 1})" if kept else f"{n} frames"
+    print(f"{frames_text}{stopped}, {fps}, statuses {statuses}, allocation {allocation()}", file=sys.stderr)
     return 0
 
 
@@ -658,7 +825,9 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("track", help="track a depth sequence, a RealSense recording or a RealSense camera")
     t.add_argument("input", nargs="?", default=None,
                    help="MSRA subject folder, folder of 16-bit PNGs, .npy/.npz stack, or a RealSense .bag/.db3 "
-                        "recording; none with --camera realsense: the connected camera, live (Ctrl-C stops)")
+                        "recording; none with --camera realsense: the connected camera, live, its newest frame "
+                        "tracked each time. Ctrl-C or SIGTERM stops after the current frame (exit 0), a "
+                        "second one at once (exit 130 / 143)")
     t.add_argument("--camera", default=None,
                    help="msra, sr305, primesense, fx,fy,cx,cy or realsense (default: a RealSense recording's "
                         "own, else the folder's camera.json, else msra)")
@@ -666,7 +835,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="mm per PNG count (SR305: 0.124987); RealSense: the device's or recording's unless given")
     t.add_argument("--scale", type=_scale, default=1.0,
                    help="hand scale (1.0: LibHand's hand), or auto: estimated from the first frames")
-    t.add_argument("--out", default="poses.jsonl")
+    t.add_argument("--out", default="poses.jsonl",
+                   help="one JSON line per frame, each written whole as the frame is tracked (- for stdout)")
+    t.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run of the same command: keep OUT's frames (a last line cut "
+                        "short is dropped), restore the tracker as it was after the last one, append the rest; "
+                        "the lines equal an uninterrupted run's but for timings_ms; refused when OUT was "
+                        "written with another input, camera, config, scale or --reset-every")
+    t.add_argument("--real-time", action="store_true",
+                   help="play a RealSense recording at its recorded pace, as the live camera delivered it: "
+                        "frames that arrive while the tracker works are dropped (counted in each line's "
+                        "dropped), as with a live camera")
     t.add_argument("--overlay", default=None, help="directory of PNGs or a .mp4 file")
     t.add_argument("--rerun", default=None, metavar="PATH",
                    help="also write a Rerun recording (.rrd: depth, hand points, spheres, skeleton and costs "
