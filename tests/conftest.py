@@ -11,6 +11,18 @@ import torch
 torch.set_num_threads(2)
 
 
+@pytest.fixture(autouse=True)
+def _process_settings():
+    """Every test leaves the thread count and torchhand.runtime's governor as it found them (a command run
+    in-process, ``main([...])``, configures the process as the command line does)."""
+    from torchhand import runtime
+
+    threads, governor = torch.get_num_threads(), runtime._governor
+    yield
+    runtime._governor = governor
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def model():
     from torchhand.model.hand import HandModel

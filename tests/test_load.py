@@ -106,3 +106,88 @@ def test_soak_reports_memory_time_and_finite_poses(tiny_config):
     assert s["rss_mb_first"] > 50 and s["rss_growth_after"] >= 0
     # the loop's first frames are tracked from the ground truth: far below the 10 mm success line
     assert s["mean_error_mm"] < 30
+
+
+class _Scripted(runtime.ThreadGovernor):
+    """The governor's control law on given loads: each sample adds ``load`` busy cores of other processes
+    over one second (the own process's time is subtracted, so it is left at zero)."""
+
+    def __init__(self, cores, loads):
+        self.loads, self.t, self.busy_ticks = list(loads), 0.0, 0
+        super().__init__(cores, interval_s=0.3)
+
+    def _sample(self):
+        hz = os.sysconf("SC_CLK_TCK")
+        if self.t:
+            self.busy_ticks += round(self.loads.pop(0) * hz)
+        self.t += 1.0
+        return self.t, self.busy_ticks, 0
+
+
+def test_the_governor_gives_a_core_per_busy_core_with_hysteresis():
+    before = torch.get_num_threads()
+    try:
+        g = _Scripted(2, [0.0, 0.5, 0.7, 0.4, 0.2, 1.9, 1.0, 0.0])
+        got = [g.tick() for _ in range(8)]
+        # 0.5 is below the 0.6 that takes a core; 0.4 above the 0.3 that gives it back; at least one thread
+        assert got == [2, 2, 1, 1, 2, 1, 1, 2]
+        assert torch.get_num_threads() == 2 and g.switches == 4
+        g = _Scripted(4, [1.0, 2.2, 1.5, 0.2])
+        assert [g.tick() for _ in range(4)] == [3, 2, 2, 4]
+    finally:
+        torch.set_num_threads(before)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_the_governor_sees_a_real_busy_process():
+    import time
+
+    before = torch.get_num_threads()
+    g = runtime.ThreadGovernor(2, interval_s=0.4)
+    busy = subprocess.Popen([sys.executable, "-c", BUSY])
+    try:
+        time.sleep(0.5)
+        g.tick()
+        time.sleep(0.5)
+        assert g.tick() == 1 and g.busy > 0.6
+    finally:
+        busy.kill()
+        busy.wait()
+        torch.set_num_threads(before)
+
+
+def test_the_first_frame_warms_every_thread_count_and_changes_no_result(motion, tiny_config, monkeypatch):
+    """With a governor installed the first step also runs the frame at the other thread counts (compiling
+    them) and puts the tracker's state back: the frames after it equal a tracker's without the governor."""
+    from dataclasses import replace
+
+    from torchhand import Tracker, TrackerConfig
+    from torchhand.synth import render_frame
+
+    cfg = TrackerConfig.load(tiny_config)
+    frames = [render_frame(torch.as_tensor(motion[i]).float(), scale=1.1, seed=i) for i in range(3)]
+    start = torch.as_tensor(motion[0]).float()
+
+    def run(governor):
+        monkeypatch.setattr(runtime, "_governor", governor)
+        tr = Tracker(replace(cfg))
+        tr.reset(start)
+        out = [tr.step(d).pose for d in frames]
+        return out, tr.frames
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        calls = []
+        orig = Tracker._optimize
+        monkeypatch.setattr(Tracker, "_optimize", lambda self, prep: calls.append(torch.get_num_threads()) or orig(self, prep))
+        plain, n_plain = run(None)
+        assert calls == [2, 2, 2]
+        calls.clear()
+        governed, n_gov = run(runtime.ThreadGovernor(2, interval_s=1e9))  # no load sample during the test
+        assert calls == [1, 2, 2, 2]  # the warm-up at one thread, then the three frames at two
+    finally:
+        torch.set_num_threads(before)
+    assert n_plain == n_gov == 3
+    for a, b in zip(plain, governed):
+        assert torch.equal(a, b)

@@ -34,7 +34,7 @@ def test_two_ray_workers_give_the_serial_numbers(clip, tmp_path, monkeypatch, on
     data, cfg = clip
     monkeypatch.chdir(data.parent)  # a relative data path: the workers do not share the driver's cwd
     out = tmp_path / "ray.json"
-    assert main(["eval", "msra14", data.name, "--config", str(cfg), "--seeds", "0:3", "--workers", "2",
+    assert main(["eval", "msra14", data.name, "--config", str(cfg), "--seeds", "0:3", "--workers", "2", "--threads", "1",
                  "--json", str(out)]) == 0
     par = json.loads(out.read_text())
     ser = run_tracking_seeds(data, [0, 1, 2], config=TrackerConfig.load(cfg), progress=False)

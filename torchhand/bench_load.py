@@ -7,8 +7,8 @@ starts and stops itself.  A round's ratio is FPS with competitors / FPS alone in
 machine's slow phases fall on both sides of it.
 
 ``--soak N``: N frames of the subject-1 motion looped, each loop with fresh sensor noise (the loop's jump
-from the last pose back to the first makes the tracker lose and re-acquire the hand once per loop): resident
-memory (flat after the first 500 frames?), non-finite poses, the median and p99 step time.
+from the last pose back to the first is a sudden pose change once per loop): resident memory after the
+first 500 frames, non-finite poses, the median and p99 step time.
 
 FPS is ``step_fps`` everywhere: 1 / median wall-clock seconds per ``Tracker.step``, frames after the first.
 """
@@ -44,10 +44,11 @@ def _stop(procs) -> None:
 
 
 def parse_setting(text: str) -> dict:
-    """A process setting: ``auto`` (what ``torchhand.runtime.configure`` chooses, as the commands run), or
-    ``THREADS`` / ``THREADS:WAIT`` with WAIT one of OpenMP's ``active`` / ``passive``."""
-    if text == "auto":
-        return {"name": "auto", "threads": None, "wait": None}
+    """A process setting: ``auto`` (what ``torchhand.runtime.configure`` chooses, as the commands run),
+    ``adaptive`` (its ``ThreadGovernor``), or ``THREADS`` / ``THREADS:WAIT`` with WAIT one of OpenMP's
+    ``active`` / ``passive``."""
+    if text in ("auto", "adaptive"):
+        return {"name": text, "threads": None if text == "auto" else text, "wait": None}
     threads, _, wait = text.partition(":")
     try:
         n = int(threads)
@@ -77,15 +78,20 @@ class _Worker:
             raise RuntimeError(f"bench worker {self.setting['name']} exited with {self.proc.wait()}")
         return json.loads(line)
 
-    def run_pass(self) -> float:
+    def run_pass(self) -> dict:
+        """One pass of the clip: {"fps", "threads_used": the thread counts its frames ran at}."""
         self.proc.stdin.write("pass\n")
         self.proc.stdin.flush()
-        return self._read()["fps"]
+        return self._read()
 
     def close(self) -> None:
         if self.proc.poll() is None:
             self.proc.stdin.close()
             self.proc.wait(timeout=30)
+
+
+def _thread_arg(text: str):
+    return text if text == "adaptive" else int(text)
 
 
 def _worker_main(a) -> int:
@@ -104,21 +110,22 @@ def _worker_main(a) -> int:
     cfg = replace(TrackerConfig.load(a.config), scale=1.1)
     tracker, cam = Tracker(cfg), Camera.msra()
 
-    def one_pass() -> float:
+    def one_pass() -> dict:
         tracker.reset(poses[0])
-        walls = []
+        walls, used = [], set()
         for d in depths:
             t0 = time.perf_counter()
-            tracker.step(d, cam)
+            tracker.step(d, cam)  # adaptive: Tracker.step ticks the governor, its first frame compiles for each count
             walls.append(time.perf_counter() - t0)
-        return step_fps(walls)
+            used.add(torch.get_num_threads())
+        return {"fps": step_fps(walls), "threads_used": sorted(used)}
 
     one_pass()
-    print(json.dumps({"threads": torch.get_num_threads(), "wait": os.environ.get("OMP_WAIT_POLICY", "default"),
+    print(json.dumps({"threads": "adaptive" if rt.adaptive else torch.get_num_threads(), "wait": os.environ.get("OMP_WAIT_POLICY", "default"),
                       "runtime": rt.describe()}), flush=True)
     for line in sys.stdin:
         if line.strip() == "pass":
-            print(json.dumps({"fps": one_pass()}), flush=True)
+            print(json.dumps(one_pass()), flush=True)
     return 0
 
 
@@ -135,17 +142,20 @@ def contention(settings: list[str], config: str, clip_dir: str, frames: int, rou
                 print(f"contention: warming up {s['name']}", file=sys.stderr)
             workers.append(_Worker(s, config, clip_dir, frames))
         rows = {w.setting["name"]: {"threads": w.info["threads"], "wait": w.info["wait"], "runtime": w.info["runtime"],
-                                    "alone": [], **{f"busy{k}": [] for k in competitors}} for w in workers}
+                                    "alone": [], **{f"busy{k}": [] for k in competitors},
+                                    "threads_used": {"alone": [], **{f"busy{k}": [] for k in competitors}}}
+                for w in workers}
         for r in range(rounds):
             for w in workers[r % len(workers):] + workers[: r % len(workers)]:
                 row = rows[w.setting["name"]]
-                row["alone"].append(w.run_pass())
-                for k in competitors:
+                for k in (0, *competitors):
                     procs = _competitors(k)
                     try:
-                        row[f"busy{k}"].append(w.run_pass())
+                        p = w.run_pass()
                     finally:
                         _stop(procs)
+                    row["alone" if k == 0 else f"busy{k}"].append(p["fps"])
+                    row["threads_used"]["alone" if k == 0 else f"busy{k}"].append(p["threads_used"])
                 if progress:
                     print(f"  round {r + 1} {w.setting['name']}: alone {row['alone'][-1]:.1f} FPS, "
                           + ", ".join(f"{k} busy {row[f'busy{k}'][-1]:.1f}" for k in competitors), file=sys.stderr)
@@ -164,13 +174,19 @@ def contention(settings: list[str], config: str, clip_dir: str, frames: int, rou
 
 def contention_markdown(res: dict, cpu: str) -> str:
     ks = res["competitors"]
-    head = "| setting | threads | OpenMP wait | alone FPS | " + " | ".join(
-        f"{k} busy FPS | {k} busy / alone per round | median" for k in ks) + " |"
+    head = "| setting | threads | OpenMP wait | threads used (alone; " + "; ".join(f"{k} busy" for k in ks) + \
+        ") | alone FPS | " + " | ".join(f"{k} busy FPS | {k} busy / alone per round | median" for k in ks) + " |"
     lines = [f"speed under contention: {res['config']}, {res['frames']}-frame subject-1 clip, {res['rounds']} "
              f"alternating rounds, {cpu}, {os.cpu_count()} cores; FPS = 1 / median step (frames after the first)",
-             "", head, "|" + "---|" * (4 + 3 * len(ks))]
+             "", head, "|" + "---|" * (5 + 3 * len(ks))]
+
+    def used(passes) -> str:
+        return ",".join(str(n) for n in sorted({n for p in passes for n in p}))
+
     for name, r in res["settings"].items():
-        cells = [name, str(r["threads"]), r["wait"], f"{r['alone_median']:.1f}"]
+        tu = r["threads_used"]
+        cells = [name, str(r["threads"]), r["wait"], "; ".join(used(tu[k]) for k in ("alone", *(f"busy{k}" for k in ks))),
+                 f"{r['alone_median']:.1f}"]
         for k in ks:
             cells += [f"{r[f'busy{k}_median']:.1f}", " ".join(f"{x:.2f}" for x in r[f"ratio{k}"]),
                       f"**{r[f'ratio{k}_median']:.2f}**"]
@@ -190,13 +206,15 @@ def soak(config: str, frames: int, clip_frames: int = 200, data_dir=None, progre
     from torchhand.eval.metrics import joint_error, step_fps
     from torchhand.synth.noise import apply_noise
 
-    from .bench import _clip
-
     if data_dir is None:
+        import atexit
+        import shutil
         import tempfile
 
-        data_dir = tempfile.mkdtemp(prefix="torchhand_soak_")
         from torchhand.synth.dataset import synthesize_subject
+
+        data_dir = tempfile.mkdtemp(prefix="torchhand_soak_")
+        atexit.register(shutil.rmtree, data_dir, True)
 
         synthesize_subject(data_dir, "Subject1", frames=f"0:{clip_frames}", scale=1.1, noise=False, seed=0,
                            progress=False)
@@ -267,7 +285,7 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--competitors", default="1,2", help="comma-separated counts of busy processes beside a pass")
     p.add_argument("--frames", type=int, default=40, help="clip length of a contention pass")
-    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--threads", type=_thread_arg, default=None, help="a count or adaptive (default: auto)")
     p.add_argument("--clip-dir", default=None)
     p.add_argument("--soak-data", default=None,
                    help="an MSRA-layout folder to loop as it is (e.g. camera-like renders) instead of the subject-1 clip")

@@ -24,10 +24,30 @@ _COMPILE_HELP = ("torch.compile the optimizer: ~60-100 s the first time on a mac
 
 
 def _threads(n):
-    import torch
+    """--threads: the process's thread count (``torchhand.runtime``; main set up the allocation already)."""
+    from .runtime import configure
 
-    if n:
-        torch.set_num_threads(n)
+    configure(threads=n, allocation=False)
+
+
+def _thread_setting(text: str):
+    """--threads: a positive integer or 'adaptive'."""
+    if text == "adaptive":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"a positive integer or 'adaptive', got {text!r}")
+    return n
+
+
+def _add_threads(p) -> None:
+    p.add_argument("--threads", type=_thread_setting, default=None,
+                   help="intra-op threads: a count, or adaptive (all cores while the machine is otherwise idle, one "
+                        "fewer per core other processes keep busy); default TORCHHAND_THREADS, else adaptive "
+                        "(docs/performance.md)")
 
 
 def _scale(text: str):
@@ -512,6 +532,7 @@ def _track(a) -> int:
 
     from .data.live import NewestFrame
     from .eval.fit_quality import fit_quality
+    from .eval.metrics import step_fps
     from .tracker import Tracker, TrackerState
     from .viz.plots import overlay
 
@@ -591,7 +612,7 @@ def _track(a) -> int:
                     line["run"] = run
                 out.write(line)
                 n += 1
-                postfix = dict(fps=f"{1 / np.median(times):.1f}", status=r.status)
+                postfix = dict(fps=f"{step_fps(times):.1f}", status=r.status)
                 if "dropped" in extra:  # live: frames that arrived while the tracker worked, never tracked
                     dropped += extra["dropped"]
                     postfix["dropped"] = dropped
@@ -628,7 +649,7 @@ def _track(a) -> int:
         return 0
     if n == 0 and not interrupt.stop:
         raise SystemExit(f"{a.input}: no frames")
-    fps = f"{1 / np.median(times):.1f} FPS (median)" if times else "no FPS"
+    fps = f"{step_fps(times):.1f} FPS (median step after the first)" if times else "no FPS"
     stopped = f", stopped by {interrupt.reason}" if interrupt.stop else ""
     if isinstance(source, NewestFrame):  # those replaced after the last frame tracked included
         stopped += f", {source.dropped} of {source.received} dropped (live: the newest frame is tracked)"
@@ -671,7 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--rerender", action="store_true")
     d.add_argument("--config", default=None, help="tracker preset YAML (default configs/default.yaml)")
     _add_bool(d, "compile", None, _COMPILE_HELP)
-    d.add_argument("--threads", type=int, default=None)
+    _add_threads(d)
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("synth", help="write synthetic data")
@@ -727,7 +748,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="ICP-PSO keeps each cluster's best out of the PSO move (not in the paper)")
     sf.add_argument("--refresh-every", type=int, default=1,
                     help="ICP steps per point-to-sphere correspondence search (1 = every step)")
-    sf.add_argument("--threads", type=int, default=None)
+    _add_threads(sf)
     sf.set_defaults(func=cmd_eval_single)
     tr = es.add_parser("msra14", help="Table 2 / Fig. 7 tracking on an MSRA-format subject")
     tr.add_argument("data_dir")
@@ -748,7 +769,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override the preset's segmentation: gap = the paper's wristband gap (MSRA-style data), "
                          "geometric = no wristband (the hand found by shape, the forearm cut at the wrist)")
     _add_bool(tr, "compile", None, _COMPILE_HELP)
-    tr.add_argument("--threads", type=int, default=None)
+    _add_threads(tr)
     _add_workers(tr)
     tr.set_defaults(func=cmd_eval_msra14)
 
@@ -783,7 +804,7 @@ def build_parser() -> argparse.ArgumentParser:
         dp.add_argument("--segmentation", choices=["geometric", "gap"], default=None,
                         help="override the preset's segmentation (default.yaml: geometric, no wristband)")
         _add_bool(dp, "compile", None, _COMPILE_HELP)
-        dp.add_argument("--threads", type=int, default=None)
+        _add_threads(dp)
         dp.set_defaults(func=cmd_eval_dataset)
 
     t2 = es.add_parser("table2", help="Table 2: pso, icp, icp-pso with and without finger init on one subject")
@@ -796,7 +817,7 @@ def build_parser() -> argparse.ArgumentParser:
     t2.add_argument("--plot", default=None, help="per-frame error curves of every row (Fig. 7)")
     t2.add_argument("--config", default=None)
     _add_bool(t2, "compile", None, _COMPILE_HELP)
-    t2.add_argument("--threads", type=int, default=None)
+    _add_threads(t2)
     _add_workers(t2)
     t2.set_defaults(func=cmd_eval_table2)
 
@@ -819,7 +840,7 @@ def build_parser() -> argparse.ArgumentParser:
     ac.add_argument("--json", default=None)
     ac.add_argument("--config", default=None)
     _add_bool(ac, "compile", None, _COMPILE_HELP)
-    ac.add_argument("--threads", type=int, default=None)
+    _add_threads(ac)
     ac.set_defaults(func=cmd_eval_acquisition)
 
     t = sub.add_parser("track", help="track a depth sequence, a RealSense recording or a RealSense camera")
@@ -857,7 +878,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="geometric (default): the hand found by shape and size, the forearm cut at the wrist, "
                         "no wristband needed; gap: the paper's nearest connected component (wristband data)")
     _add_bool(t, "compile", None, _COMPILE_HELP)
-    t.add_argument("--threads", type=int, default=None)
+    _add_threads(t)
     t.set_defaults(func=cmd_track)
 
     b = sub.add_parser("bench", help="the real-time benchmark (torchhand/bench.py); args pass through")

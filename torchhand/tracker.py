@@ -34,6 +34,7 @@ from .sensing.observation import DepthInputError, Observation, ObservationConfig
 from .optim.icp_pso import OptimConfig, Optimizer
 from .optim.particles import init_particles
 from .optim.scale import ScaleConfig, ScaleEstimate, profile_scale
+from . import runtime
 
 STATUSES = ("tracking", "reinitialized", "lost", "empty")
 
@@ -239,6 +240,7 @@ class Tracker:
         self.frames = 0  # frames stepped since the last reset: the next frame's seed is frame_seed(seed, frames)
 
     def _build_optimizer(self) -> None:
+        self._warm = False  # a new optimizer (a new scale) compiles anew: _warm_up before its first frame
         self.optimizer = ForthOptimizer(self.model, self.config.forth) if self.config.baseline == "forth" \
             else Optimizer(self.model, self.config.optim, self.config.cost)
 
@@ -314,7 +316,27 @@ class Tracker:
             raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
         if self.scale_pending:
             self._calibrate_or_wait([depth], camera)
+        runtime.tick()  # adapts the thread count to the load, when the process asked for it (runtime.configure)
+        if not self._warm:
+            self._warm_up(depth, camera)
         return self._optimize(self._prepare(depth, camera, self.pose, self.lost, self._next_generator()))
+
+    def _warm_up(self, depth, camera) -> None:
+        """Before the first frame of a process whose thread count adapts to the load: the compiled optimizer
+        for every thread count it may run at (a compile, or a load from inductor's disk cache, each), on
+        this frame, the tracker's state put back after, so that no later frame compiles."""
+        self._warm = True
+        counts = [n for n in runtime.thread_counts() if n != torch.get_num_threads()]
+        if not counts or self.config.baseline is not None:
+            return
+        state, threads = self.state(), torch.get_num_threads()
+        try:
+            for n in counts:
+                torch.set_num_threads(n)
+                self._optimize(self._prepare(depth, camera, self.pose, self.lost, self._next_generator()))
+        finally:
+            torch.set_num_threads(threads)
+            self.restore(state)
 
     def _next_generator(self) -> torch.Generator:
         """The next frame's random generator (counted into ``frames``)."""
