@@ -652,6 +652,8 @@ def test_step_on_something_that_is_not_an_array_raises_type_error(tracker, frame
     tracker.reset(None)
     with pytest.raises(TypeError, match="numpy array or torch tensor"):
         tracker.step(frame)
+    with pytest.raises(TypeError, match="numpy array or torch tensor"):  # the pipelined loop checks it too
+        list(tracker.track([frame], pipelined=True))
 
 
 # ------------------------------------------------------------------------------------------------- Camera

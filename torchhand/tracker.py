@@ -211,6 +211,14 @@ class _Prepared(NamedTuple):
     generator: torch.Generator
 
 
+def _check_frame(depth, camera) -> None:
+    """A caller's mistake, not a frame without a hand: TypeError when ``depth`` is no array at all."""
+    if not isinstance(depth, (np.ndarray, torch.Tensor)):
+        raise TypeError(f"depth must be a numpy array or torch tensor, got {type(depth).__name__}")
+    if camera is not None and not isinstance(camera, Camera):
+        raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
+
+
 class Tracker:
     """Model-based hand tracker (paper Sec. 3-4)."""
 
@@ -310,10 +318,7 @@ class Tracker:
         that is no depth image: wrong shape, bool, complex): the last pose itself (NaN when there is none).
         TypeError when ``depth`` is not a numpy array or torch tensor at all, or ``camera`` not a Camera:
         a caller's mistake, not a frame without a hand."""
-        if not isinstance(depth, (np.ndarray, torch.Tensor)):
-            raise TypeError(f"depth must be a numpy array or torch tensor, got {type(depth).__name__}")
-        if camera is not None and not isinstance(camera, Camera):
-            raise TypeError(f"camera must be a Camera or None, got {type(camera).__name__}")
+        _check_frame(depth, camera)
         if self.scale_pending:
             self._calibrate_or_wait([depth], camera)
         runtime.tick()  # adapts the thread count to the load, when the process asked for it (runtime.configure)
@@ -374,6 +379,7 @@ class Tracker:
                 running = None
                 pose, lost = self.pose, self.lost
                 for depth in frames:
+                    _check_frame(depth, camera)
                     prep = self._prepare(depth, camera, pose, lost, self._next_generator())
                     if running is not None:
                         yield running.result()
