@@ -121,8 +121,8 @@ def _worker_main(a) -> int:
         return {"fps": step_fps(walls), "threads_used": sorted(used)}
 
     one_pass()
-    print(json.dumps({"threads": "adaptive" if rt.adaptive else torch.get_num_threads(), "wait": os.environ.get("OMP_WAIT_POLICY", "default"),
-                      "runtime": rt.describe()}), flush=True)
+    print(json.dumps({"threads": "adaptive" if rt.adaptive else torch.get_num_threads(),
+                      "wait": os.environ.get("OMP_WAIT_POLICY", "default"), "runtime": rt.describe()}), flush=True)
     for line in sys.stdin:
         if line.strip() == "pass":
             print(json.dumps(one_pass()), flush=True)
