@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from torchhand.eval.metrics import step_fps
+from torchhand.runtime import parse_threads
 
 PAPER_MS = {"preprocess": 2.0, "detect": 2.0, "init": 1.0, "optimize": 35.0}
 _COMPILED_PASSES = 3  # passes of the clip behind the compiled per-stage medians
@@ -278,7 +279,7 @@ def main(argv=None) -> int:
                         "scaling grid; its numbers measure nothing")
     p.add_argument("--frames", type=int, default=None, help="clip length (default 30, quick 6, smoke 2)")
     p.add_argument("--long", type=int, default=None, help="frames of the memory run (default 1000, quick 24, smoke 2)")
-    p.add_argument("--threads", type=int, default=None,
+    p.add_argument("--threads", type=parse_threads, default=None,
                    help="intra-op threads (default: as the commands run, torchhand.runtime's choice)")
     p.add_argument("--no-compile", action="store_true")
     p.add_argument("--json", default=None)
@@ -446,13 +447,17 @@ def main(argv=None) -> int:
         out["compile_fresh_process"] = _fresh_starts(same_clip)
 
     out["loadavg_end"] = os.getloadavg()
-    md = _markdown(out)
-    print(md)
-    if a.json:
-        Path(a.json).write_text(json.dumps(out, indent=1))
-    if a.markdown:
-        Path(a.markdown).write_text(md)
+    write_outputs(_markdown(out), out, a.json, a.markdown)
     return 0
+
+
+def write_outputs(md: str, result: dict, json_path=None, markdown_path=None) -> None:
+    """A benchmark's end: its markdown printed, and written with its JSON where the options ask."""
+    print(md)
+    if json_path:
+        Path(json_path).write_text(json.dumps(result, indent=1))
+    if markdown_path:
+        Path(markdown_path).write_text(md)
 
 
 def _markdown(o: dict) -> str:

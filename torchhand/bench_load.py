@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from torchhand.runtime import parse_threads
+
 BUSY = "while True: pass"  # the competitor: one CPU-bound process, as another application would be
 SOAK_FLAT_FROM = 500  # frames: memory is compared from here on (the caches and pools are full by then)
 
@@ -88,10 +90,6 @@ class _Worker:
         if self.proc.poll() is None:
             self.proc.stdin.close()
             self.proc.wait(timeout=30)
-
-
-def _thread_arg(text: str):
-    return text if text == "adaptive" else int(text)
 
 
 def _worker_main(a) -> int:
@@ -285,7 +283,7 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int, default=3)
     p.add_argument("--competitors", default="1,2", help="comma-separated counts of busy processes beside a pass")
     p.add_argument("--frames", type=int, default=40, help="clip length of a contention pass")
-    p.add_argument("--threads", type=_thread_arg, default=None, help="a count or adaptive (default: auto)")
+    p.add_argument("--threads", type=parse_threads, default=None, help="a count or adaptive (default: auto)")
     p.add_argument("--clip-dir", default=None)
     p.add_argument("--soak-data", default=None,
                    help="an MSRA-layout folder to loop as it is (e.g. camera-like renders) instead of the subject-1 clip")
@@ -307,7 +305,7 @@ def main(argv=None) -> int:
         p.error(f"--competitors: comma-separated positive integers, got {a.competitors!r}")
     from torchhand import runtime
 
-    from .bench import _clip, _cpu
+    from .bench import _clip, _cpu, write_outputs
 
     if a.contention:
         clip_dir = a.clip_dir or str(_clip(a.frames)[3])
@@ -320,11 +318,7 @@ def main(argv=None) -> int:
         res = soak(a.config, a.soak, data_dir=a.soak_data, progress=a.progress)
         res["cpu"], res["runtime"] = _cpu(), rt.describe()
         md = soak_markdown(res, res["cpu"]) + f"process: {rt.describe()}\n"
-    print(md)
-    if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=1))
-    if a.markdown:
-        Path(a.markdown).write_text(md)
+    write_outputs(md, res, a.json, a.markdown)
     return 0
 
 

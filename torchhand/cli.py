@@ -31,16 +31,13 @@ def _threads(n):
 
 
 def _thread_setting(text: str):
-    """--threads: a positive integer or 'adaptive'."""
-    if text == "adaptive":
-        return text
+    """--threads: a positive integer or 'adaptive' (``runtime.parse_threads``)."""
+    from .runtime import parse_threads
+
     try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"a positive integer or 'adaptive', got {text!r}")
-    return n
+        return parse_threads(text, "--threads")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _add_threads(p) -> None:

@@ -44,10 +44,9 @@ class Runtime:
         return f"{n}, OpenMP wait {self.wait_policy}, {self.allocation}"
 
 
-def auto_threads(cores: int | None = None) -> int:
+def auto_threads() -> int:
     """The cores the process may run on: the adaptive thread count's ceiling."""
-    if cores is None:
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, cores)
 
 
@@ -135,25 +134,33 @@ def thread_counts() -> tuple[int, ...]:
 ADAPTIVE = "adaptive"
 
 
+def parse_threads(text: str, where: str = "threads", adaptive: bool = True) -> int | str:
+    """A thread setting from text (a command-line option, an environment variable): a positive integer,
+    or "adaptive" where ``adaptive``; ValueError naming ``where`` otherwise."""
+    text = text.strip()
+    if adaptive and text == ADAPTIVE:
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"{where}={text!r}: expected a positive integer" + (f" or {ADAPTIVE!r}" * adaptive))
+    return n
+
+
 def _threads(threads) -> int | str:
     """The thread setting, a positive integer or "adaptive": the argument, else ``TORCHHAND_THREADS``, else
     ``OMP_NUM_THREADS`` (a count the user fixed for OpenMP, as a Ray worker's is), else "adaptive"."""
-    where = "threads"
     for var in (ENV_THREADS, "OMP_NUM_THREADS"):
         if threads is None and os.environ.get(var, "").strip():
-            threads, where = os.environ[var].strip(), var
-            if threads != ADAPTIVE or var != ENV_THREADS:
-                try:
-                    threads = int(threads)
-                except ValueError:
-                    raise ValueError(f"{var}={threads!r}: expected a positive integer"
-                                     + (f" or {ADAPTIVE!r}" if var == ENV_THREADS else "")) from None
+            return parse_threads(os.environ[var], var, adaptive=var == ENV_THREADS)
     if threads is None:
         return ADAPTIVE
     if threads == ADAPTIVE:
         return threads
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
-        raise ValueError(f"{where}={threads!r}: expected a positive integer or {ADAPTIVE!r}")
+        raise ValueError(f"threads={threads!r}: expected a positive integer or {ADAPTIVE!r}")
     return threads
 
 
